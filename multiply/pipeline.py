@@ -48,6 +48,7 @@ class ReconstructOptions:
     alternation: bool = True  # confidence-guided alternating updates (paper 3.4)
     contact: bool = True  # depth-order and interpenetration refinement stages (paper 3.5)
     keypoints: bool = False  # 2D keypoint reprojection term (off: measured worse on the hug benchmark)
+    body_fit: bool = True  # fit the initial bodies to the masks before training (multiply.training.silhouette)
 
 
 @dataclass
@@ -167,8 +168,23 @@ def _optimise_and_export(data, person_ids, preset, opts, device, out_dir, report
     from multiply.training.build import build_scene
     from multiply.training.trainer import Trainer
 
-    t0 = time.perf_counter()
     body = load_body_model("anny").to(device)
+    checkpoint = out_dir / "checkpoint.pt"
+    fresh = not checkpoint.exists()
+    initial = None
+    if fresh:
+        t0 = time.perf_counter()
+        initial = _initial_masks(body, data, preset, opts)
+        timings["initial_masks"] = time.perf_counter() - t0
+
+    def on_fit_step(step: int, total: int) -> None:
+        report("init", step / total, step=step, total=total)
+        if cancel:
+            cancel.raise_if_cancelled()
+
+    fit_summary = _fit_bodies(body, data, preset, opts, out_dir, fresh, timings, on_fit_step)
+
+    t0 = time.perf_counter()
     scene = build_scene(data, body, preset.scene, device, preset.sdf_resolution)
     timings["build"] = time.perf_counter() - t0
     trainer_cfg = preset.trainer
@@ -181,12 +197,10 @@ def _optimise_and_export(data, person_ids, preset, opts, device, out_dir, report
             for stage in schedule.stages:
                 stage.alternate = False
         trainer_cfg = dataclasses.replace(trainer_cfg, schedule=schedule)
-    checkpoint = out_dir / "checkpoint.pt"
-    fresh = not checkpoint.exists()
     trainer = Trainer(scene, data, trainer_cfg, checkpoint)
-    t0 = time.perf_counter()
-    _setup_prompting(trainer, scene, data, preset, opts, fresh)
-    timings["initial_masks"] = time.perf_counter() - t0
+    if initial is not None:
+        trainer.refreshes.append(initial)
+    _register_prompting(trainer, scene, data, preset, opts)
 
     def on_step(event: ProgressEvent) -> None:
         report(f"optimise:{event.stage.split(':')[-1]}", event.progress, event.metrics, event.step, event.total, event.eta_s)
@@ -222,6 +236,7 @@ def _optimise_and_export(data, person_ids, preset, opts, device, out_dir, report
         "peak_cuda_mb": torch.cuda.max_memory_allocated() / 2**20 if device.type == "cuda" else None,
         "beta": float(scene.density.beta.detach()),
         "confidence": [dataclasses.asdict(r) for r in trainer.refreshes],
+        "body_fit": fit_summary,
     }
     (out_dir / "report.json").write_text(json.dumps(rep, indent=1))
     from multiply.export.report import write_report
@@ -230,22 +245,62 @@ def _optimise_and_export(data, person_ids, preset, opts, device, out_dir, report
     return Reconstruction(out_dir, summary, rep)
 
 
-def _setup_prompting(trainer, scene, data, preset, opts: ReconstructOptions, fresh: bool) -> None:
-    """Initial masks from the bodies (unless ground-truth masks are used) and the re-prompting hook."""
-    if opts.init_from is not None and opts.init_masks == "gt":
-        # Re-prompting refines imperfect masks; ground-truth masks would only get worse.
+def _uses_segmenter(opts: ReconstructOptions) -> bool:
+    # Re-prompting refines imperfect masks; ground-truth masks would only get worse.
+    return not (opts.init_from is not None and opts.init_masks == "gt")
+
+
+def _initial_masks(body, data, preset, opts: ReconstructOptions):
+    """Segment every frame prompted by the initial bodies (``data.masks`` in place); None with GT masks."""
+    if not _uses_segmenter(opts):
+        return None
+    from multiply.segmentation import make_segmenter
+    from multiply.training.bodies import BodyParams
+    from multiply.training.prompting import segment_from_bodies
+
+    bodies = BodyParams(body, data.init).to(data.images.device)
+    return segment_from_bodies(bodies, None, data, make_segmenter(opts.segmenter), "body", preset.prompting, 0)
+
+
+def _fit_bodies(
+    body, data, preset, opts: ReconstructOptions, out_dir: Path, fresh: bool, timings: dict, on_step=None
+) -> dict | None:
+    """Fit the initial bodies to the masks (``data.init`` replaced); kept in body_fit.npz for a resume."""
+    from multiply.training.bodies import BodyInit
+    from multiply.training.silhouette import fit_to_masks
+
+    path = out_dir / "body_fit.npz"
+    if not fresh:
+        if path.is_file():  # the checkpoint was built on these bodies
+            saved = np.load(path)
+            data.init = BodyInit(*(torch.from_numpy(saved[k]) for k in ("shape", "pose", "translation")))
+            return json.loads(str(saved["summary"]))
+        return None
+    path.unlink(missing_ok=True)
+    if not opts.body_fit or preset.fit.iterations <= 0:
+        return None
+    t0 = time.perf_counter()
+    res = fit_to_masks(body, data.init, data.masks.to(data.init.pose.device), data.cameras, preset.fit, on_step)
+    timings["body_fit"] = time.perf_counter() - t0
+    summary = {
+        "iterations": len(res.losses), "loss_first": res.losses[0], "loss_last": res.losses[-1],
+        "inside_px": res.inside_px, "cover_px": res.cover_px,
+    }
+    data.init = res.init
+    np.savez(path, shape=res.init.shape.numpy(), pose=res.init.pose.numpy(), translation=res.init.translation.numpy(),
+             summary=json.dumps(summary))
+    return summary
+
+
+def _register_prompting(trainer, scene, data, preset, opts: ReconstructOptions) -> None:
+    """The re-prompting hook: every ``refresh_every`` steps, new masks and reliable frames."""
+    if not _uses_segmenter(opts) or not opts.prompting or not preset.prompting.refresh_every:
         return
     from multiply.segmentation import make_segmenter
     from multiply.training.prompting import refresh_masks
 
     segmenter = make_segmenter(opts.segmenter)
     cfg = preset.prompting
-    if fresh:
-        record = refresh_masks(scene, data, segmenter, "body", cfg, 0)
-        trainer.refreshes.append(record)
-        trainer.sampler.update_boxes()
-    if not opts.prompting or not cfg.refresh_every:
-        return
     total = trainer.schedule.total_steps
 
     def hook(step: int, stage) -> None:

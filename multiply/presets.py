@@ -9,6 +9,7 @@ from multiply.fields.background import BackgroundConfig
 from multiply.fields.person import PersonFieldConfig
 from multiply.training.model import SamplerConfig, SceneConfig
 from multiply.training.prompting import PromptingConfig
+from multiply.training.silhouette import SilhouetteFitConfig
 from multiply.training.trainer import TrainerConfig
 
 
@@ -26,6 +27,7 @@ class Preset:
     render_frames: int = 4  # frames volume-rendered into renders/ for the report
     prompting: PromptingConfig = field(default_factory=PromptingConfig)
     contact_steps: int = 60  # steps of each inter-person refinement stage
+    fit: SilhouetteFitConfig = field(default_factory=SilhouetteFitConfig)  # body fit to the masks first
 
 
 def get_preset(name: str) -> Preset:

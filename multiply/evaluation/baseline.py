@@ -18,14 +18,21 @@ from multiply.export.writer import write_png
 from multiply.init_from import perturb
 from multiply.rendering.camera import Camera
 from multiply.rendering.raster import rasterize
+from multiply.training.bodies import BodyInit
 
 
 def write_initial_bodies(gt_dir: Path, out: Path, noise: float = 1.0, seed: int = 0) -> Path:
     """Write the perturbed initial bodies of ``gt_dir`` (same noise as ``--init-from``) to ``out``."""
     gt_dir, out = Path(gt_dir), Path(out)
     params = np.load(gt_dir / "body_params.npz")
-    F = params["pose"].shape[0]
     init = perturb(params["shape"], params["pose"], params["translation"], noise, seed)
+    return write_bodies(gt_dir, out, init, {"baseline": "initial_bodies", "init_noise": noise, "seed": seed})
+
+
+def write_bodies(gt_dir: Path, out: Path, init: BodyInit, report: dict) -> Path:
+    """Write naked Anny bodies ``init`` (all frames of ``gt_dir``) to ``out`` as a reconstruction."""
+    gt_dir, out = Path(gt_dir), Path(out)
+    F = init.pose.shape[0]
     body = load_body_model("anny")
     scene = json.loads((gt_dir / "scene.json").read_text())
     ids = [str(p.get("id", i)) for i, p in enumerate(scene.get("people", []))]
@@ -54,5 +61,5 @@ def write_initial_bodies(gt_dir: Path, out: Path, noise: float = 1.0, seed: int 
         cam = Camera.from_dict({**cams["frames"][f], "width": cams["width"], "height": cams["height"]})
         frags = rasterize([torch.from_numpy(verts[f, p]) for p in range(P)], [body.faces] * P, cam)
         write_png(out / "masks" / f"{f:04d}.png", (frags.instance + 1).clamp_min(0).numpy().astype(np.uint8))
-    (out / "report.json").write_text(json.dumps({"baseline": "initial_bodies", "init_noise": noise, "seed": seed}))
+    (out / "report.json").write_text(json.dumps(report))
     return out

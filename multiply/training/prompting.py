@@ -19,8 +19,10 @@ import torch
 
 from multiply.deformation.skinning import forward_skin_points
 from multiply.export.marching import ExtractConfig, extract_sdf_grids, grid_to_mesh
+from multiply.fields.person import PersonFields
 from multiply.rendering.raster import rasterize
 from multiply.segmentation import Prompts, segment_people
+from multiply.training.bodies import BodyParams
 from multiply.training.data import SceneData
 from multiply.training.model import LayeredScene
 
@@ -46,17 +48,18 @@ class Refresh:
     reliable: int
 
 
-def frame_meshes(scene: LayeredScene, source: str, cfg: ExtractConfig) -> list[list[tuple[torch.Tensor, torch.Tensor]]]:
+def frame_meshes(
+    bodies: BodyParams, fields: PersonFields | None, source: str, cfg: ExtractConfig
+) -> list[list[tuple[torch.Tensor, torch.Tensor]]]:
     """Per frame, per person (vertices, faces) of the posed body or posed learned meshes."""
-    bodies = scene.bodies
     with torch.no_grad():
         posed = bodies.posed_all()
     F, P = bodies.frames, bodies.persons
     faces = bodies.body.faces
     verts = posed.vertices.reshape(F, P, -1, 3)
-    if source == "body":
+    if source == "body" or fields is None:
         return [[(verts[f, p].cpu(), faces.cpu()) for p in range(P)] for f in range(F)]
-    f_ = scene.fields
+    f_ = fields
     with torch.no_grad():
         grids = extract_sdf_grids(f_.sdf, f_.box_lower, f_.box_upper, cfg).cpu().numpy()
         canon = bodies.canonical()
@@ -110,10 +113,21 @@ def _prompts_for_frame(mesh_masks: np.ndarray, keypoints: np.ndarray, prior: np.
 
 
 def refresh_masks(scene: LayeredScene, data: SceneData, segmenter, source: str, cfg: PromptingConfig, step: int) -> Refresh:
-    """Re-segment every frame from the current meshes; updates ``data.masks`` in place."""
-    meshes = frame_meshes(scene, source, cfg.extract)
+    """Re-segment every frame from the scene's current meshes; updates ``data.masks`` in place."""
+    return segment_from_bodies(scene.bodies, scene.fields, data, segmenter, source, cfg, step)
+
+
+def segment_from_bodies(
+    bodies: BodyParams, fields: PersonFields | None, data: SceneData, segmenter, source: str,
+    cfg: PromptingConfig, step: int,
+) -> Refresh:
+    """:func:`refresh_masks` from bodies (and learned ``fields`` when ``source`` is "learned").
+
+    Without fields this needs no scene: the initial masks are made before the scene is built.
+    """
+    meshes = frame_meshes(bodies, fields, source, cfg.extract)
     with torch.no_grad():
-        keypoints = scene.bodies.posed_all().keypoints.reshape(data.frames, data.persons, -1, 3).cpu()
+        keypoints = bodies.posed_all().keypoints.reshape(data.frames, data.persons, -1, 3).cpu()
     conf = []
     for f in range(data.frames):
         cam = data.cameras[f]

@@ -1,0 +1,163 @@
+"""Body fit to instance masks: poses, translations and shapes that explain the silhouettes.
+
+Runs before the neural fields are trained. The volume renderer refines poses too, but it sees
+one frame per step and a few dozen pose updates per frame over a whole preview run; the
+initial poses (from keypoint fitting, or a perturbed ground truth) are off by about 0.1 rad per
+joint and several centimetres, which no field can hide. This stage moves every frame's bodies
+at once, in a few seconds, with two 2D chamfer terms between the projected body and its mask:
+
+* **inside**: every projected body vertex should fall on its person's mask or on another
+  person's mask (where it may be hidden behind them). The penalty is the distance transform of
+  the allowed region, sampled bilinearly at the projected vertex, so it is differentiable.
+* **cover**: every pixel of a person's mask should have a projected vertex of that person
+  nearby. Geman-McClure-robust, because masks include clothing and hair the naked body does
+  not reach; what is far away (a skirt, a coat) stops pulling.
+
+plus temporal smoothness (second differences of pose and translation over frames), a pose
+prior towards the initial estimate and a shape prior. Distances are in units of the image's
+longer side, so the weights do not depend on resolution. All frames and people are one batch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from multiply.body.base import BodyModel
+from multiply.body.lbs import add_translation, forward_kinematics, skin, tree_levels
+from multiply.losses.terms import temporal_smoothness
+from multiply.rendering.camera import Camera
+from multiply.training.bodies import BodyInit
+
+
+@dataclass
+class SilhouetteFitConfig:
+    """Schedule and weights of the mask fit (``iterations = 0`` disables it)."""
+
+    iterations: int = 200
+    lr_pose: float = 0.01  # Adam, radians
+    lr_translation: float = 0.004  # metres
+    lr_shape: float = 0.005  # phenotype units
+    vertices: int = 1500  # body vertices drawn per person (fixed subset)
+    pixels: int = 600  # mask pixels drawn per person and frame (redrawn each step)
+    rho: float = 0.02  # Geman-McClure scale of the cover term, fraction of the long side
+    w_inside: float = 1.0
+    w_cover: float = 1.0
+    w_temporal: float = 300.0  # on squared second differences (radians, metres); swept 30-1000 on the hug
+    w_pose_prior: float = 1e-3  # squared deviation from the initial pose
+    w_shape_prior: float = 1e-2
+    min_pixels: int = 20  # a person with a smaller mask in a frame is not fitted there
+    seed: int = 0
+
+
+@dataclass
+class SilhouetteFitResult:
+    """The fitted bodies and how the loss went."""
+
+    init: BodyInit
+    losses: list[float]  # total loss per iteration
+    inside_px: float  # final mean distance of projected vertices outside the allowed region
+    cover_px: float  # final mean distance of mask pixels to the nearest projected vertex
+
+
+def _distance_outside(allowed: np.ndarray) -> np.ndarray:
+    """Per-pixel distance (pixels) to the nearest allowed pixel; 0 inside."""
+    if not allowed.any():
+        return np.zeros(allowed.shape, np.float32)
+    return cv2.distanceTransform((~allowed).astype(np.uint8), cv2.DIST_L2, 5).astype(np.float32)
+
+
+def fit_to_masks(
+    body: BodyModel, init: BodyInit, masks: Tensor, cameras: Camera, config: SilhouetteFitConfig | None = None,
+    on_step: Callable[[int, int], None] | None = None,
+) -> SilhouetteFitResult:
+    """Fit ``init`` ([F, P, ...]) to ``masks`` [F, P, H, W] bool seen by ``cameras`` (batched over F).
+
+    ``on_step(step, total)`` is called after every iteration (progress; it may raise to cancel).
+    """
+    cfg = config or SilhouetteFitConfig()
+    Fn, P, H, W = masks.shape
+    side = float(max(H, W))
+    if cfg.iterations <= 0:
+        return SilhouetteFitResult(init, [], float("nan"), float("nan"))
+    gen = torch.Generator().manual_seed(cfg.seed)
+    masks_np = masks.cpu().numpy().astype(bool)
+    union = masks_np.any(1)
+    dist = np.stack([_distance_outside(union[f]) for f in range(Fn)])  # [F, H, W]
+    dev = body.skinning_weights.device
+    dist_t = torch.from_numpy(dist / side)[:, None].to(dev)  # [F, 1, H, W]
+    counts = masks.flatten(2).sum(-1).to(dev)  # [F, P]
+    active = (counts >= cfg.min_pixels).float()  # [F, P]
+
+    V = body.skinning_weights.shape[0]
+    vidx = torch.randperm(V, generator=gen)[: min(cfg.vertices, V)].to(dev)
+    weights_sub = body.skinning_weights[vidx].float()
+    parents = body.parents.tolist()
+    levels = tree_levels(parents)
+
+    shape = init.shape.float().to(dev).clone().requires_grad_(True)
+    pose = init.pose.float().to(dev).clone().requires_grad_(True)
+    transl = init.translation.float().to(dev).clone().requires_grad_(True)
+    pose0, shape0 = pose.detach().clone(), shape.detach().clone()
+    opt = torch.optim.Adam([
+        {"params": [pose], "lr": cfg.lr_pose},
+        {"params": [transl], "lr": cfg.lr_translation},
+        {"params": [shape], "lr": cfg.lr_shape},
+    ])
+    sample_weights = masks.cpu().reshape(Fn * P, H * W).float() + 1e-12  # drawn on the CPU (seeded)
+    K, R, t = cameras.K.float().to(dev), cameras.R.float().to(dev), cameras.t.float().to(dev)
+    history: list[float] = []
+    inside_px = cover_px = float("nan")
+    for _ in range(cfg.iterations):
+        # LBS of the vertex subset only; the rest shape is computed once per person.
+        rest_v, rest_j = body.rest(shape)  # [P, V, 3], [P, J, 3]
+        J = rest_j.shape[1]
+        _, A = forward_kinematics(rest_j[None].expand(Fn, -1, -1, -1).reshape(Fn * P, J, 3), pose.reshape(Fn * P, J, 3), parents, levels)
+        A = add_translation(A, transl.reshape(Fn * P, 3))
+        sub = rest_v[:, vidx][None].expand(Fn, -1, -1, -1).reshape(Fn * P, len(vidx), 3)
+        verts = skin(sub, weights_sub, A).reshape(Fn, P * len(vidx), 3)
+        cam = verts @ R.transpose(-1, -2) + t[:, None]
+        uvw = cam @ K.transpose(-1, -2)
+        uv = uvw[..., :2] / uvw[..., 2:].clamp_min(1e-3)  # [F, P*Vs, 2] pixels
+        grid = torch.stack([uv[..., 0] / W * 2 - 1, uv[..., 1] / H * 2 - 1], -1)[:, None]
+        d_in = F.grid_sample(dist_t, grid, mode="bilinear", padding_mode="border", align_corners=False)
+        d_in = d_in.reshape(Fn, P, len(vidx))
+        inside = (d_in.pow(2).mean(-1) * active).sum() / active.sum().clamp_min(1)
+
+        # Mask pixels drawn uniformly from each person's mask (with replacement).
+        pix = torch.multinomial(sample_weights, cfg.pixels, replacement=True, generator=gen).to(dev)  # [F*P, S]
+        pxy = torch.stack([pix % W, pix // W], -1).float() + 0.5
+        own = uv.reshape(Fn * P, len(vidx), 2) / side
+        with torch.no_grad():  # nearest vertex per pixel; only the chosen pair carries gradient
+            nearest = torch.cdist(pxy / side, own).argmin(-1)  # [F*P, S]
+        picked = torch.gather(own, 1, nearest[..., None].expand(-1, -1, 2))
+        d2 = (pxy / side - picked).pow(2).sum(-1)  # [F*P, S]
+        r2 = cfg.rho**2
+        cover_gm = (d2 * r2 / (d2 + r2)).mean(-1).reshape(Fn, P)
+        cover = (cover_gm * active).sum() / active.sum().clamp_min(1) / r2
+
+        loss = (
+            cfg.w_inside * inside / (cfg.rho**2)
+            + cfg.w_cover * cover
+            + cfg.w_temporal * temporal_smoothness(pose, transl)
+            + cfg.w_pose_prior * (pose - pose0).pow(2).sum(-1).mean()
+            + cfg.w_shape_prior * (shape - shape0).pow(2).sum(-1).mean()
+        )
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        with torch.no_grad():
+            shape.clamp_(0.0, 1.0)
+        history.append(float(loss.detach()))
+        if on_step is not None:
+            on_step(len(history), cfg.iterations)
+        inside_px = float((d_in.detach().mean(-1) * active).sum() / active.sum().clamp_min(1)) * side
+        cover_px = float((d2.detach().sqrt().mean(-1).reshape(Fn, P) * active).sum() / active.sum().clamp_min(1)) * side
+    fitted = BodyInit(shape.detach().cpu().clone(), pose.detach().cpu().clone(), transl.detach().cpu().clone())
+    return SilhouetteFitResult(fitted, history, inside_px, cover_px)
