@@ -47,7 +47,7 @@ class ReconstructOptions:
     prompting: bool = True  # progressive re-prompting of the segmenter (paper 3.3)
     alternation: bool = True  # confidence-guided alternating updates (paper 3.4)
     contact: bool = True  # depth-order and interpenetration refinement stages (paper 3.5)
-    keypoints: bool = False  # 2D keypoint reprojection term (off: measured worse on the hug benchmark)
+    keypoints: bool = False  # keypoint term in the rendering stages too (the body fit always uses detections)
     body_fit: bool = True  # fit the initial bodies to the masks before training (multiply.training.silhouette)
 
 
@@ -131,8 +131,7 @@ def _initialise(decoded, opts: ReconstructOptions, max_side: int):
         from multiply.init_from import load_init
 
         gt = load_init(Path(opts.init_from), decoded.indices, (W, H), opts.init_noise, opts.seed)
-        keypoints = gt.keypoints if opts.keypoints else None
-        return SceneData(images, gt.masks, gt.cameras, gt.init, decoded.indices, keypoints=keypoints), gt.person_ids
+        return SceneData(images, gt.masks, gt.cameras, gt.init, decoded.indices, keypoints=gt.keypoints), gt.person_ids
     from multiply.body import load_body_model
     from multiply.perception import camera_for, fit_bodies, perceive
 
@@ -157,7 +156,7 @@ def _initialise(decoded, opts: ReconstructOptions, max_side: int):
     kp[..., 1] *= h / H
     data = SceneData(
         torch.from_numpy(frames), prior_t > 0.5, cameras, init, decoded.indices, mask_prior=prior_t,
-        keypoints=kp if opts.keypoints else None,
+        keypoints=kp,
     )
     return data, [str(i) for i in perception.ids]
 
@@ -188,6 +187,8 @@ def _optimise_and_export(data, person_ids, preset, opts, device, out_dir, report
     scene = build_scene(data, body, preset.scene, device, preset.sdf_resolution)
     timings["build"] = time.perf_counter() - t0
     trainer_cfg = preset.trainer
+    if not opts.keypoints:
+        trainer_cfg = dataclasses.replace(trainer_cfg, weights=dataclasses.replace(trainer_cfg.weights, keypoints=0.0))
     if opts.alternation or opts.contact:
         from multiply.training.schedule import multiply_schedule
 
@@ -280,7 +281,7 @@ def _fit_bodies(
     if not opts.body_fit or preset.fit.iterations <= 0:
         return None
     t0 = time.perf_counter()
-    res = fit_to_masks(body, data.init, data.masks.to(data.init.pose.device), data.cameras, preset.fit, on_step)
+    res = fit_to_masks(body, data.init, data.masks.to(data.init.pose.device), data.cameras, preset.fit, on_step, data.keypoints)
     timings["body_fit"] = time.perf_counter() - t0
     summary = {
         "iterations": len(res.losses), "loss_first": res.losses[0], "loss_last": res.losses[-1],

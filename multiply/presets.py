@@ -37,7 +37,7 @@ def get_preset(name: str) -> Preset:
             "preview", max_frames=32, max_side=256,
             scene=SceneConfig(fields=PersonFieldConfig(resolution=96), background=BackgroundConfig(resolution=128),
                               sampler=SamplerConfig(coarse=20, fine=16, spread=8)),
-            trainer=TrainerConfig(steps=1200, rays=1024),
+            trainer=TrainerConfig(steps=600, rays=1024),
             extract=ExtractConfig(coarse=32, fine=128),
         )
     if name == "standard":

@@ -18,7 +18,7 @@ class LossWeights:
     eikonal: float = 0.1
     opacity: float = 5e-3
     in_shape: float = 0.0
-    temporal: float = 1.0
+    temporal: float = 300.0  # squared second differences; as strong as in the body fit (swept on the hug)
     pose_prior: float = 1e-2
     shape_prior: float = 1e-1
     tv: float = 0.0  # tri-plane total variation

@@ -13,8 +13,10 @@ at once, in a few seconds, with two 2D chamfer terms between the projected body 
   nearby. Geman-McClure-robust, because masks include clothing and hair the naked body does
   not reach; what is far away (a skirt, a coat) stops pulling.
 
-plus temporal smoothness (second differences of pose and translation over frames), a pose
-prior towards the initial estimate and a shape prior. Distances are in units of the image's
+plus, when 2D keypoint detections are given, their Geman-McClure reprojection error (it fixes
+limbs in front of the body, which the silhouette cannot see), temporal smoothness (second
+differences of pose and translation over frames), a pose prior towards the initial estimate
+and a shape prior. Distances are in units of the image's
 longer side, so the weights do not depend on resolution. All frames and people are one batch.
 """
 
@@ -52,6 +54,8 @@ class SilhouetteFitConfig:
     w_temporal: float = 300.0  # on squared second differences (radians, metres); swept 30-1000 on the hug
     w_pose_prior: float = 1e-3  # squared deviation from the initial pose
     w_shape_prior: float = 1e-2
+    w_keypoints: float = 1.0  # 2D keypoint reprojection, when detections are given
+    rho_keypoints: float = 0.05  # Geman-McClure scale of the keypoint term, fraction of the long side
     min_pixels: int = 20  # a person with a smaller mask in a frame is not fitted there
     seed: int = 0
 
@@ -75,9 +79,12 @@ def _distance_outside(allowed: np.ndarray) -> np.ndarray:
 
 def fit_to_masks(
     body: BodyModel, init: BodyInit, masks: Tensor, cameras: Camera, config: SilhouetteFitConfig | None = None,
-    on_step: Callable[[int, int], None] | None = None,
+    on_step: Callable[[int, int], None] | None = None, keypoints: Tensor | None = None,
 ) -> SilhouetteFitResult:
     """Fit ``init`` ([F, P, ...]) to ``masks`` [F, P, H, W] bool seen by ``cameras`` (batched over F).
+
+    ``keypoints`` [F, P, 17, 3] (x, y in pixels, confidence) adds a robust reprojection term on
+    the body's COCO-17 keypoints (needs a body model with a ``keypoint_regressor`` [17, V]).
 
     ``on_step(step, total)`` is called after every iteration (progress; it may raise to cancel).
     """
@@ -97,6 +104,14 @@ def fit_to_masks(
 
     V = body.skinning_weights.shape[0]
     vidx = torch.randperm(V, generator=gen)[: min(cfg.vertices, V)].to(dev)
+    n_sil = len(vidx)
+    use_kp = keypoints is not None and cfg.w_keypoints > 0 and hasattr(body, "keypoint_regressor")
+    if use_kp:  # also skin the vertices the keypoint regressor reads
+        reg = body.keypoint_regressor.float()
+        kp_idx = (reg.abs() > 0).any(0).nonzero()[:, 0]
+        reg = reg[:, kp_idx]
+        vidx = torch.cat([vidx, kp_idx])
+        kp_target = keypoints.float().to(dev)
     weights_sub = body.skinning_weights[vidx].float()
     parents = body.parents.tolist()
     levels = tree_levels(parents)
@@ -121,19 +136,20 @@ def fit_to_masks(
         _, A = forward_kinematics(rest_j[None].expand(Fn, -1, -1, -1).reshape(Fn * P, J, 3), pose.reshape(Fn * P, J, 3), parents, levels)
         A = add_translation(A, transl.reshape(Fn * P, 3))
         sub = rest_v[:, vidx][None].expand(Fn, -1, -1, -1).reshape(Fn * P, len(vidx), 3)
-        verts = skin(sub, weights_sub, A).reshape(Fn, P * len(vidx), 3)
+        skinned = skin(sub, weights_sub, A)  # [F*P, n, 3]
+        verts = skinned[:, :n_sil].reshape(Fn, P * n_sil, 3)
         cam = verts @ R.transpose(-1, -2) + t[:, None]
         uvw = cam @ K.transpose(-1, -2)
         uv = uvw[..., :2] / uvw[..., 2:].clamp_min(1e-3)  # [F, P*Vs, 2] pixels
         grid = torch.stack([uv[..., 0] / W * 2 - 1, uv[..., 1] / H * 2 - 1], -1)[:, None]
         d_in = F.grid_sample(dist_t, grid, mode="bilinear", padding_mode="border", align_corners=False)
-        d_in = d_in.reshape(Fn, P, len(vidx))
+        d_in = d_in.reshape(Fn, P, n_sil)
         inside = (d_in.pow(2).mean(-1) * active).sum() / active.sum().clamp_min(1)
 
         # Mask pixels drawn uniformly from each person's mask (with replacement).
         pix = torch.multinomial(sample_weights, cfg.pixels, replacement=True, generator=gen).to(dev)  # [F*P, S]
         pxy = torch.stack([pix % W, pix // W], -1).float() + 0.5
-        own = uv.reshape(Fn * P, len(vidx), 2) / side
+        own = uv.reshape(Fn * P, n_sil, 2) / side
         with torch.no_grad():  # nearest vertex per pixel; only the chosen pair carries gradient
             nearest = torch.cdist(pxy / side, own).argmin(-1)  # [F*P, S]
         picked = torch.gather(own, 1, nearest[..., None].expand(-1, -1, 2))
@@ -149,6 +165,16 @@ def fit_to_masks(
             + cfg.w_pose_prior * (pose - pose0).pow(2).sum(-1).mean()
             + cfg.w_shape_prior * (shape - shape0).pow(2).sum(-1).mean()
         )
+        if use_kp:
+            kp3 = torch.einsum("kv,bvc->bkc", reg, skinned[:, n_sil:]).reshape(Fn, P * reg.shape[0], 3)
+            kc = kp3 @ R.transpose(-1, -2) + t[:, None]
+            kuv = (kc @ K.transpose(-1, -2))
+            kuv = (kuv[..., :2] / kuv[..., 2:].clamp_min(1e-3)).reshape(Fn, P, -1, 2)
+            e2 = ((kuv - kp_target[..., :2]) / side).pow(2).sum(-1)
+            rk2 = cfg.rho_keypoints**2
+            gm = e2 * rk2 / (e2 + rk2) / rk2
+            conf = kp_target[..., 2]
+            loss = loss + cfg.w_keypoints * (gm * conf).sum() / conf.sum().clamp_min(1)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

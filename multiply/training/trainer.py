@@ -22,6 +22,7 @@ from multiply import losses
 from multiply.progress import CancelToken, ProgressEvent
 from multiply.training.data import RayBatch, RaySampler, SceneData
 from multiply.training.model import FrameState, LayeredScene
+from multiply.training.optim import FrameAdam
 from multiply.training.schedule import LossWeights, Schedule, Stage, default_schedule
 
 
@@ -33,8 +34,8 @@ class TrainerConfig:
     rays: int = 1024
     lr_planes: float = 1e-2
     lr_networks: float = 2e-3
-    lr_pose: float = 2e-3
-    lr_translation: float = 1e-3
+    lr_pose: float = 1.5e-3
+    lr_translation: float = 7.5e-4
     lr_shape: float = 5e-3
     eikonal_points: int = 256  # per person, near the canonical body surface
     checkpoint_every: int = 100
@@ -68,7 +69,7 @@ class Trainer:
         self.device = scene.scene_centre.device
         self.sampler = RaySampler(data, config.rays)
         self.generator = torch.Generator().manual_seed(config.seed)
-        self.opt_fields, self.opt_body = self._optimisers()
+        self.opt_fields, self.opt_body, self.opt_frames = self._optimisers()
         self.history: list[dict[str, float]] = []
         self.stage_seconds: dict[str, float] = {}
         self.step = 0
@@ -76,7 +77,12 @@ class Trainer:
         self.reliable: Tensor | None = None  # [F] bool: confident frames (None: all)
         self.refreshes: list = []  # re-prompting records (multiply.training.prompting.Refresh)
 
-    def _optimisers(self) -> tuple[torch.optim.Optimizer, torch.optim.Optimizer]:
+    def _optimisers(self) -> tuple[torch.optim.Optimizer, torch.optim.Optimizer, FrameAdam]:
+        """Fields (planes, networks); the shared body shape; per-frame pose and translation.
+
+        Pose and translation use :class:`FrameAdam`, which moves only the frame a step
+        rendered (plain Adam made every other frame drift on its temporal-prior gradient).
+        """
         c = self.config
         s = self.scene
         planes = [p for n, p in s.named_parameters() if n.endswith("planes")]
@@ -86,12 +92,9 @@ class Trainer:
         opt_fields = torch.optim.Adam(
             [{"params": planes, "lr": c.lr_planes}, {"params": nets, "lr": c.lr_networks}]
         )
-        opt_body = torch.optim.Adam([
-            {"params": [s.bodies.pose], "lr": c.lr_pose, "name": "pose"},
-            {"params": [s.bodies.translation], "lr": c.lr_translation, "name": "translation"},
-            {"params": [s.bodies.shape], "lr": c.lr_shape, "name": "shape"},
-        ])
-        return opt_fields, opt_body
+        opt_body = torch.optim.Adam([{"params": [s.bodies.shape], "lr": c.lr_shape, "name": "shape"}])
+        opt_frames = FrameAdam({"pose": (s.bodies.pose, c.lr_pose), "translation": (s.bodies.translation, c.lr_translation)})
+        return opt_fields, opt_body, opt_frames
 
     def fit(self, progress: Callable[[ProgressEvent], None] | None = None, cancel: CancelToken | None = None) -> TrainResult:
         resumed = self._load_checkpoint()
@@ -142,17 +145,15 @@ class Trainer:
         loss = sum(getattr(weights, k) * v for k, v in terms.items() if getattr(weights, k) != 0.0)
         self.opt_fields.zero_grad(set_to_none=True)
         self.opt_body.zero_grad(set_to_none=True)
+        self.opt_frames.zero_grad()
         loss.backward()
         unreliable = stage.alternate and self.reliable is not None and not bool(self.reliable[frame])
         if stage.fields and stage.mode == "render" and not unreliable:
             self.opt_fields.step()
-        if stage.poses or stage.shape:
-            if not stage.shape:
-                self.scene.bodies.shape.grad = None
-            if not stage.poses:
-                self.scene.bodies.pose.grad = None
-                self.scene.bodies.translation.grad = None
+        if stage.shape:
             self.opt_body.step()
+        if stage.poses:
+            self.opt_frames.step(torch.tensor([frame], device=self.scene.bodies.pose.device))
         result = {k: float(v.detach()) for k, v in terms.items()}
         result["loss"] = float(loss.detach())
         return result
@@ -198,6 +199,7 @@ class Trainer:
             "model": self.scene.state_dict(),
             "opt_fields": self.opt_fields.state_dict(),
             "opt_body": self.opt_body.state_dict(),
+            "opt_frames": self.opt_frames.state_dict(),
             "generator": self.generator.get_state(),
             "history": self.history,
             "stage_seconds": self.stage_seconds,
@@ -218,6 +220,7 @@ class Trainer:
         self.scene.load_state_dict(state["model"])
         self.opt_fields.load_state_dict(state["opt_fields"])
         self.opt_body.load_state_dict(state["opt_body"])
+        self.opt_frames.load_state_dict(state["opt_frames"])
         self.generator.set_state(state["generator"])
         self.history = state["history"]
         self.stage_seconds = state["stage_seconds"]
