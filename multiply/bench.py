@@ -52,7 +52,8 @@ SUITES: dict[str, list[Case]] = {
 }
 SUITES["all"] = SUITES["engine"] + SUITES["ablation"]
 
-METRICS = ("v_iou", "chamfer_cm", "p2s_cm", "nc", "psnr", "ssim", "lpips", "mpjpe_mm", "mve_mm", "cd_mm", "pcdr", "seg_iou")
+METRICS = ("v_iou", "chamfer_cm", "p2s_cm", "nc", "psnr", "ssim", "lpips", "mpjpe_mm", "mve_mm", "cd_mm", "pcdr",
+           "interpenetration_l", "seg_iou")
 
 
 def run_case(case: Case, work: Path) -> list[dict]:

@@ -213,3 +213,19 @@ def v_iou(
     b = occupancy(gt, centres, n_rays)
     union = np.count_nonzero(a | b)
     return 1.0 if union == 0 else float(np.count_nonzero(a & b) / union)
+
+
+def intersection_volume_l(a: trimesh.Trimesh, b: trimesh.Trimesh, *, pitch: float = 0.01, n_rays: int = 5) -> float:
+    """Volume (litres) inside both meshes, on a voxel grid of edge ``pitch`` over their box overlap.
+
+    Interpenetration between two people: 0 when the bodies only touch.
+    """
+    lo = np.maximum(a.bounds[0], b.bounds[0])
+    hi = np.minimum(a.bounds[1], b.bounds[1])
+    if np.any(hi <= lo):
+        return 0.0
+    shape = np.maximum(np.ceil((hi - lo) / pitch).astype(int), 1)
+    axes = [lo[i] + (np.arange(shape[i]) + 0.5) * pitch for i in range(3)]
+    centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    both = occupancy(a, centres, n_rays) & occupancy(b, centres, n_rays)
+    return float(np.count_nonzero(both) * pitch**3 * 1000.0)

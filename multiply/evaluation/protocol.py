@@ -25,6 +25,7 @@ from scipy.spatial import cKDTree
 from multiply.evaluation.geometry import (
     align_centroid,
     chamfer_cm,
+    intersection_volume_l,
     normal_consistency,
     point_to_surface_distance,
     sample_surface,
@@ -83,7 +84,7 @@ GEOMETRY = ("v_iou", "chamfer_cm", "p2s_cm", "nc")
 SEGMENTATION = ("seg_iou", "seg_precision", "seg_recall", "seg_f1")
 PERSON_METRICS = (*GEOMETRY, "mpjpe_mm", "mve_mm", "cd_mm", "pcdr", *SEGMENTATION)
 IMAGE_METRICS = ("psnr", "ssim", "lpips")
-SCENE_METRICS = (*GEOMETRY, *IMAGE_METRICS, "mpjpe_mm", "mve_mm", "cd_mm", "pcdr", *SEGMENTATION)
+SCENE_METRICS = (*GEOMETRY, *IMAGE_METRICS, "mpjpe_mm", "mve_mm", "cd_mm", "pcdr", "interpenetration_l", *SEGMENTATION)
 ALIGNED_METRICS = (*GEOMETRY, "mpjpe_mm")
 COCO_HIPS = (11, 12)
 
@@ -521,6 +522,10 @@ def _evaluate(recon_dir: Path, gt_dir: Path, max_frames: int) -> dict:
         result[k] = _mean(pooled[k])
     result.update(mve_mm=scene_mve, cd_mm=scene_cd, pcdr=scene_pcdr)
     result["cd_gt_mm"] = scene_cd_gt  # the same pairs measured on the gt bodies: CD's floor
+    result["interpenetration_l"] = _interpenetration(pred, frames)
+    result["interpenetration_gt_l"] = _interpenetration(gt, frames)  # clothed gt surfaces: the floor
+    if result["interpenetration_l"] is None:
+        notes["interpenetration_l"] = "fewer than two people with posed meshes in the evaluated frames"
     result.update(_novel_view(pred, gt, frames, notes))
     result["aligned"] = {k: _mean(pooled[f"aligned.{k}"]) for k in ALIGNED_METRICS}
 
@@ -564,6 +569,19 @@ def _ordered(person: dict) -> dict:
     out["aligned"] = {k: person["aligned"].get(k) for k in ALIGNED_METRICS}
     out["notes"] = person["notes"]
     return out
+
+
+def _interpenetration(rec: SceneRecord, frames: list[int]) -> float | None:
+    """Mean over frames of the summed pairwise volume (litres) inside two people's posed meshes."""
+    per_frame = []
+    for f in frames:
+        meshes = [trimesh.Trimesh(m.at(f), m.faces, process=False)
+                  for m in rec.meshes if m is not None and not m.empty and m.has(f)]
+        if len(meshes) < 2:
+            continue
+        per_frame.append(sum(intersection_volume_l(a, b, pitch=VIOU_PITCH)
+                             for i, a in enumerate(meshes) for b in meshes[i + 1:]))
+    return _mean(per_frame)
 
 
 def _pcdr(people: list[dict], depth_pred: np.ndarray, depth_gt: np.ndarray, notes: dict, kind) -> float | None:

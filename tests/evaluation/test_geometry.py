@@ -108,3 +108,14 @@ def test_occupancy_open_mesh(sphere: trimesh.Trimesh) -> None:
 def test_occupancy_rejects_even_votes(sphere: trimesh.Trimesh) -> None:
     with pytest.raises(ValueError):
         occupancy(sphere, np.zeros((1, 3)), n_rays=4)
+
+
+def test_intersection_volume_of_overlapping_boxes():
+    from multiply.evaluation.geometry import intersection_volume_l
+
+    a = trimesh.creation.box(extents=(0.2, 0.2, 0.2))
+    b = trimesh.creation.box(extents=(0.2, 0.2, 0.2))
+    b.apply_translation((0.1, 0.0, 0.0))  # overlap 0.1 x 0.2 x 0.2 m = 4 litres
+    assert intersection_volume_l(a, b, pitch=0.01) == pytest.approx(4.0, rel=0.03)
+    b.apply_translation((0.15, 0.0, 0.0))  # apart
+    assert intersection_volume_l(a, b, pitch=0.01) == 0.0

@@ -198,6 +198,7 @@ def test_ground_truth_against_itself_is_perfect(scene: Path) -> None:
     assert r["v_iou"] == 1.0 and r["nc"] == pytest.approx(1.0)
     assert r["mpjpe_mm"] == 0.0 and r["mve_mm"] == 0.0 and r["aligned"]["mpjpe_mm"] == 0.0
     assert r["aligned"]["chamfer_cm"] == 0.0
+    assert r["interpenetration_l"] == r["interpenetration_gt_l"] >= 0.0
     assert r["pcdr"] == 1.0
     for k in ("seg_iou", "seg_precision", "seg_recall", "seg_f1"):
         assert r[k] == 1.0
