@@ -42,7 +42,10 @@ class VoxelNearest:
         axes = [self.lower[i] + torch.arange(n, device=v.device, dtype=v.dtype) * self.cell for i, n in enumerate((nx, ny, nz))]
         gx, gy, gz = torch.meshgrid(*axes, indexing="ij")
         centres = torch.stack([gx, gy, gz], -1).reshape(-1, 3)
-        idx, dist = nearest_vertices(centres, v)
+        # Cells farther than padding + a cell from every vertex only ever answer "beyond the
+        # cutoff" (any vertex is farther than the cutoff from any point in them), so the search
+        # stops there; they keep vertex 0, whose exact distance ``query`` then reports.
+        idx, dist = nearest_vertices(centres, v, max_distance=config.padding + self.cell)
         self.index = idx[:, 0].to(v.device).reshape(nx, ny, nz)
         self.distance = dist[:, 0].to(v.device).reshape(nx, ny, nz)
 

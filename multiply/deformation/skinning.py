@@ -26,18 +26,29 @@ class DeformerConfig:
     forward_k: int = 7  # neighbours averaged when posing extracted meshes (the official K=7)
 
 
-def nearest_vertices(points: Tensor, vertices: Tensor, k: int = 1) -> tuple[Tensor, Tensor]:
-    """For points [N, 3] the k nearest of vertices [V, 3]: (index [N, k], distance [N, k])."""
+def nearest_vertices(
+    points: Tensor, vertices: Tensor, k: int = 1, max_distance: float | None = None
+) -> tuple[Tensor, Tensor]:
+    """For points [N, 3] the k nearest of vertices [V, 3]: (index [N, k], distance [N, k]).
+
+    With ``max_distance``, points with no vertex that close get index 0 and distance inf
+    (on the CPU the KD-tree then prunes early, several times faster for far points).
+    """
     if points.device.type == "cpu":
         tree = cKDTree(vertices.detach().numpy())
-        dist, idx = tree.query(points.detach().numpy(), k=k, workers=-1)
+        bound = np.inf if max_distance is None else max_distance
+        dist, idx = tree.query(points.detach().numpy(), k=k, workers=-1, distance_upper_bound=bound)
         dist, idx = np.asarray(dist).reshape(len(points), k), np.asarray(idx).reshape(len(points), k)
+        idx = np.where(np.isfinite(dist), idx, 0)
         return torch.from_numpy(idx).long(), torch.from_numpy(dist).to(points.dtype)
     out_i, out_d = [], []
     v = vertices.detach()
     for chunk in points.detach().split(8192):
         d = torch.cdist(chunk, v)
         dist, idx = d.topk(k, dim=1, largest=False)
+        if max_distance is not None:
+            far = dist > max_distance
+            dist, idx = dist.masked_fill(far, float("inf")), idx.masked_fill(far, 0)
         out_i.append(idx)
         out_d.append(dist)
     return torch.cat(out_i), torch.cat(out_d)

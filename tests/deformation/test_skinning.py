@@ -90,8 +90,16 @@ def test_voxel_nearest_is_close_to_exact():
     idx, dist = grid.query(pts)
     exact = torch.cdist(pts.double(), verts.double()).min(1).values.float()
     torch.testing.assert_close(dist, (pts - verts[idx]).norm(dim=-1))
-    # The cell centre's nearest vertex is at most a cell diagonal farther than the true nearest.
-    assert (dist >= exact - 1e-5).all() and (dist <= exact + cfg.cell * 3**0.5 + 1e-5).all()
+    # The cell centre's nearest vertex is at most a cell diagonal farther than the true nearest,
+    # wherever the centre has a vertex within padding + cell (the grid's search bound); beyond
+    # that the answer only has to stay beyond the cutoff region, which it does.
+    half_diag = cfg.cell * 3**0.5 / 2
+    bound = cfg.padding + cfg.cell
+    near = exact + half_diag <= bound
+    assert near.sum() > 100 and (~near).sum() > 10
+    assert (dist >= exact - 1e-5).all()
+    assert (dist[near] <= exact[near] + cfg.cell * 3**0.5 + 1e-5).all()
+    assert (dist[~near] >= bound - half_diag - 1e-5).all()
     _, far = grid.query(torch.tensor([[5.0, 0.0, 0.0]]))
     assert torch.isinf(far).all()
 
