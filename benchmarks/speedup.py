@@ -9,7 +9,8 @@ here. Both reconstruct the same synthetic scene with the same flags (default: th
 benchmark's ``--preset preview --init-from GT --no-prompting --no-alternation --no-contact``)
 and are scored by this checkout's evaluator. ``--parallel`` runs the two at once with
 ``--threads`` torch threads each, so they share the machine's conditions (load, thermal); the
-figures are printed and written to ``OUT/speedup.json``.
+figures are printed and written to ``OUT/speedup.json``: wall time per run (from its own start to
+its own exit) and the sum of the stage times each run records in its report.json.
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ def main() -> int:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--parallel", action="store_true", help="run both at once (one thread each by default)")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--score-only", action="store_true", help="score existing OUT/baseline and OUT/current (no wall times)")
     ap.add_argument("extra", nargs="*", help="extra reconstruct flags for both runs (after --)")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
@@ -55,6 +57,8 @@ def main() -> int:
     env = {**os.environ, "OMP_NUM_THREADS": str(args.threads), "MKL_NUM_THREADS": str(args.threads)}
     procs, started, walls = {}, {}, {}
     for name, (src, out) in runs.items():
+        if args.score_only:
+            break
         if out.exists():
             subprocess.run(["rm", "-rf", str(out)], check=True)
         cmd = _command(src, args.scene, out, args.extra)
@@ -63,11 +67,14 @@ def main() -> int:
         if not args.parallel:
             procs[name].wait()
             walls[name] = time.perf_counter() - started[name]
-    for name, proc in procs.items():
-        if proc.wait() != 0:
-            print(f"{name} run failed with exit code {proc.returncode}", file=sys.stderr)
-            return 1
-        walls.setdefault(name, time.perf_counter() - started[name])
+    while any(name not in walls for name in procs):  # each run's own finishing time
+        for name, proc in procs.items():
+            if name not in walls and proc.poll() is not None:
+                walls[name] = time.perf_counter() - started[name]
+                if proc.returncode != 0:
+                    print(f"{name} run failed with exit code {proc.returncode}", file=sys.stderr)
+                    return 1
+        time.sleep(0.5)
     sys.path.insert(0, str(ROOT))
     from multiply.evaluation.protocol import evaluate
 
@@ -77,17 +84,21 @@ def main() -> int:
         metrics = evaluate(out, args.scene / "gt")
         report = json.loads((out / "report.json").read_text())
         result["runs"][name] = {
-            "wall_s": walls[name], "optimise_s": report["timings_s"].get("optimise"), "steps": report["steps"],
+            "wall_s": walls.get(name), "pipeline_s": sum(report["timings_s"].values()), "optimise_s": report["timings_s"].get("optimise"), "steps": report["steps"],
             "timings_s": report["timings_s"], "peak_rss_mb": report["peak_rss_mb"],
             "metrics": {k: metrics.get(k) for k in ("v_iou", "chamfer_cm", "p2s_cm", "nc", "psnr", "mpjpe_mm", "seg_iou")},
         }
     b, c = result["runs"]["baseline"], result["runs"]["current"]
-    result["speedup_wall"] = b["wall_s"] / c["wall_s"]
+    result["speedup_wall"] = b["wall_s"] / c["wall_s"] if walls else None
+    result["speedup_pipeline"] = b["pipeline_s"] / c["pipeline_s"]  # sum of the stages each run timed itself
     (args.out / "speedup.json").write_text(json.dumps(result, indent=1))
-    print(f"{'':10} {'wall s':>8} {'steps':>6} " + " ".join(f"{k:>10}" for k in b["metrics"]))
+    print(f"{'':10} {'wall s':>8} {'stages s':>8} {'steps':>6} " + " ".join(f"{k:>10}" for k in b["metrics"]))
     for name, r in result["runs"].items():
-        print(f"{name:10} {r['wall_s']:8.1f} {r['steps']:6d} " + " ".join(f"{v:10.3f}" for v in r["metrics"].values()))
-    print(f"speed-up (wall): {result['speedup_wall']:.2f}x")
+        wall = f"{r['wall_s']:8.1f}" if r["wall_s"] is not None else f"{'—':>8}"
+        print(f"{name:10} {wall} {r['pipeline_s']:8.1f} {r['steps']:6d} " + " ".join(f"{v:10.3f}" for v in r["metrics"].values()))
+    if result["speedup_wall"] is not None:
+        print(f"speed-up (wall): {result['speedup_wall']:.2f}x")
+    print(f"speed-up (sum of timed stages): {result['speedup_pipeline']:.2f}x")
     return 0
 
 
