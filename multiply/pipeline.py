@@ -182,6 +182,12 @@ def _optimise_and_export(data, person_ids, preset, opts, device, out_dir, report
             cancel.raise_if_cancelled()
 
     fit_summary = _fit_bodies(body, data, preset, opts, out_dir, fresh, timings, on_fit_step)
+    if initial is not None and fit_summary is not None:
+        # Re-prompt with the fitted bodies: their masks and keypoints are far better prompts
+        # than the initial bodies' (the start of progressive prompting, paper 3.3).
+        t0 = time.perf_counter()
+        initial = _initial_masks(body, data, preset, opts)
+        timings["initial_masks"] += time.perf_counter() - t0
 
     t0 = time.perf_counter()
     scene = build_scene(data, body, preset.scene, device, preset.sdf_resolution)
@@ -278,13 +284,15 @@ def _fit_bodies(
             return json.loads(str(saved["summary"]))
         return None
     path.unlink(missing_ok=True)
-    if not opts.body_fit or preset.fit.iterations <= 0:
+    segmented = _uses_segmenter(opts)
+    config = preset.fit_segmented if segmented else preset.fit
+    if not opts.body_fit or config.iterations <= 0 or (segmented and data.keypoints is None):
         return None
     t0 = time.perf_counter()
-    res = fit_to_masks(body, data.init, data.masks.to(data.init.pose.device), data.cameras, preset.fit, on_step, data.keypoints)
+    res = fit_to_masks(body, data.init, data.masks.to(data.init.pose.device), data.cameras, config, on_step, data.keypoints)
     timings["body_fit"] = time.perf_counter() - t0
     summary = {
-        "iterations": len(res.losses), "loss_first": res.losses[0], "loss_last": res.losses[-1],
+        "masks": "segmented (keypoint terms only)" if segmented else "given", "iterations": len(res.losses), "loss_first": res.losses[0], "loss_last": res.losses[-1],
         "inside_px": res.inside_px, "cover_px": res.cover_px,
     }
     data.init = res.init

@@ -28,6 +28,10 @@ class Preset:
     prompting: PromptingConfig = field(default_factory=PromptingConfig)
     contact_steps: int = 60  # steps of each inter-person refinement stage
     fit: SilhouetteFitConfig = field(default_factory=SilhouetteFitConfig)  # body fit to the masks first
+    # Body fit when the masks come from the segmenter: keypoints and priors only. Segmented
+    # masks from the initial bodies are too poor to fit to (on the hug ablation the mask terms
+    # took V-IoU to 0.48, keypoints only to 0.68); the fitted bodies then re-prompt the segmenter.
+    fit_segmented: SilhouetteFitConfig = field(default_factory=lambda: SilhouetteFitConfig(w_inside=0.0, w_cover=0.0))
 
 
 def get_preset(name: str) -> Preset:
