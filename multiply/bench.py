@@ -123,7 +123,8 @@ def render_table(rows: list[dict]) -> str:
     ]
     for r in rows:
         cells = [_fmt(r["metrics"].get(k)) for k in METRICS]
-        lines.append(f"| {r['scene']} | {r['method']} | " + " | ".join(cells) + f" | {_fmt(r.get('wall_s'))} | {_fmt(r.get('peak_rss_mb'))} |")
+        method = f"{r['method']} ({r['note']})" if r.get("note") else r["method"]
+        lines.append(f"| {r['scene']} | {method} | " + " | ".join(cells) + f" | {_fmt(r.get('wall_s'))} | {_fmt(r.get('peak_rss_mb'))} |")
     lines += ["", "## Time per stage (seconds)", "", "| scene | method | stages |", "|---|---|---|"]
     for r in rows:
         if r.get("stage_seconds"):
