@@ -30,10 +30,15 @@ def main() -> int:
     from multiply.body import load_body_model
     from multiply.init_from import load_init
     from multiply.presets import get_preset
-    from multiply.rendering.volume import composite, own_alpha, ray_box_intersect, stratified, surface_samples
+    from multiply.rendering.volume import (
+        composite,
+        own_alpha,
+        ray_box_intersect,
+        stratified,
+        surface_samples,
+    )
     from multiply.training.build import build_scene
     from multiply.training.data import SceneData
-    from multiply.training.schedule import Stage
     from multiply.training.trainer import Trainer
     from multiply.video.decode import decode
 
@@ -46,7 +51,6 @@ def main() -> int:
     body = load_body_model("anny")
     scene = build_scene(data, body, preset.scene, torch.device("cpu"), preset.sdf_resolution)
     trainer = Trainer(scene, data, preset.trainer, None)
-    stage = Stage("joint", args.steps, poses=True, shape=True)
     weights = trainer.config.weights
     cfg = scene.config.sampler
     times: dict[str, float] = defaultdict(float)

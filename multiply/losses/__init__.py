@@ -10,6 +10,7 @@ from multiply.losses.terms import (
     rgb_l1,
     shape_prior,
     temporal_smoothness,
+    translation_prior,
 )
 
 __all__ = [
@@ -22,4 +23,5 @@ __all__ = [
     "rgb_l1",
     "shape_prior",
     "temporal_smoothness",
+    "translation_prior",
 ]

@@ -56,6 +56,11 @@ def pose_prior(pose: Tensor, init_pose: Tensor) -> Tensor:
     return (pose - init_pose).pow(2).sum(-1).mean()
 
 
+def translation_prior(translation: Tensor, init_translation: Tensor) -> Tensor:
+    """Mean squared distance (m^2) of the translations [F, P, 3] from their initialisation."""
+    return (translation - init_translation).pow(2).sum(-1).mean()
+
+
 def shape_prior(shape: Tensor, init_shape: Tensor) -> Tensor:
     """Squared deviation of the shape parameters from their initialisation."""
     return (shape - init_shape).pow(2).sum(-1).mean()

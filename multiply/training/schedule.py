@@ -20,6 +20,7 @@ class LossWeights:
     in_shape: float = 0.0
     temporal: float = 300.0  # squared second differences; as strong as in the body fit (swept on the hug)
     pose_prior: float = 1e-2
+    translation_prior: float = 0.0  # squared m from the initial translation; 10 measured: 1p walk MPJPE 67->60 mm, 2p hug V-IoU 0.725->0.717
     shape_prior: float = 1e-1
     tv: float = 0.0  # tri-plane total variation
     keypoints: float = 0.5  # 2D keypoint reprojection (Geman-McClure), when keypoints are given

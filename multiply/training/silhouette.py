@@ -54,6 +54,7 @@ class SilhouetteFitConfig:
     w_temporal: float = 300.0  # on squared second differences (radians, metres); swept 30-1000 on the hug
     w_pose_prior: float = 1e-3  # squared deviation from the initial pose
     w_shape_prior: float = 1e-2
+    w_translation_prior: float = 0.0  # squared deviation (m) from the initial translation: depth is weakly observed
     w_keypoints: float = 1.0  # 2D keypoint reprojection, when detections are given
     rho_keypoints: float = 0.05  # Geman-McClure scale of the keypoint term, fraction of the long side
     min_pixels: int = 20  # a person with a smaller mask in a frame is not fitted there
@@ -119,7 +120,7 @@ def fit_to_masks(
     shape = init.shape.float().to(dev).clone().requires_grad_(True)
     pose = init.pose.float().to(dev).clone().requires_grad_(True)
     transl = init.translation.float().to(dev).clone().requires_grad_(True)
-    pose0, shape0 = pose.detach().clone(), shape.detach().clone()
+    pose0, shape0, transl0 = pose.detach().clone(), shape.detach().clone(), transl.detach().clone()
     opt = torch.optim.Adam([
         {"params": [pose], "lr": cfg.lr_pose},
         {"params": [transl], "lr": cfg.lr_translation},
@@ -164,6 +165,7 @@ def fit_to_masks(
             + cfg.w_temporal * temporal_smoothness(pose, transl)
             + cfg.w_pose_prior * (pose - pose0).pow(2).sum(-1).mean()
             + cfg.w_shape_prior * (shape - shape0).pow(2).sum(-1).mean()
+            + cfg.w_translation_prior * (transl - transl0).pow(2).sum(-1).mean()
         )
         if use_kp:
             kp3 = torch.einsum("kv,bvc->bkc", reg, skinned[:, n_sil:]).reshape(Fn, P * reg.shape[0], 3)

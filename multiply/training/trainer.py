@@ -189,6 +189,7 @@ class Trainer:
         if bodies.pose.requires_grad:
             terms["temporal"] = losses.temporal_smoothness(bodies.pose, bodies.translation)
             terms["pose_prior"] = losses.pose_prior(bodies.pose, bodies.init_pose)
+            terms["translation_prior"] = losses.translation_prior(bodies.translation, bodies.init_translation)
             terms["shape_prior"] = losses.shape_prior(bodies.shape, bodies.init_shape)
         return terms
 
