@@ -33,7 +33,13 @@ from torch import Tensor
 
 from multiply.body.base import BodyModel
 from multiply.body.lbs import add_translation, forward_kinematics, skin, tree_levels
-from multiply.losses.terms import temporal_smoothness
+from multiply.losses.terms import (
+    keypoints_2d,
+    pose_prior,
+    shape_prior,
+    temporal_smoothness,
+    translation_prior,
+)
 from multiply.rendering.camera import Camera
 from multiply.training.bodies import BodyInit
 
@@ -127,7 +133,7 @@ def fit_to_masks(
         {"params": [shape], "lr": cfg.lr_shape},
     ])
     sample_weights = masks.cpu().reshape(Fn * P, H * W).float() + 1e-12  # drawn on the CPU (seeded)
-    K, R, t = cameras.K.float().to(dev), cameras.R.float().to(dev), cameras.t.float().to(dev)
+    cams = cameras.to(dev)
     history: list[float] = []
     inside_px = cover_px = float("nan")
     for _ in range(cfg.iterations):
@@ -139,9 +145,7 @@ def fit_to_masks(
         sub = rest_v[:, vidx][None].expand(Fn, -1, -1, -1).reshape(Fn * P, len(vidx), 3)
         skinned = skin(sub, weights_sub, A)  # [F*P, n, 3]
         verts = skinned[:, :n_sil].reshape(Fn, P * n_sil, 3)
-        cam = verts @ R.transpose(-1, -2) + t[:, None]
-        uvw = cam @ K.transpose(-1, -2)
-        uv = uvw[..., :2] / uvw[..., 2:].clamp_min(1e-3)  # [F, P*Vs, 2] pixels
+        uv, _ = cams.project(verts)  # [F, P*Vs, 2] pixels
         grid = torch.stack([uv[..., 0] / W * 2 - 1, uv[..., 1] / H * 2 - 1], -1)[:, None]
         d_in = F.grid_sample(dist_t, grid, mode="bilinear", padding_mode="border", align_corners=False)
         d_in = d_in.reshape(Fn, P, n_sil)
@@ -156,27 +160,21 @@ def fit_to_masks(
         picked = torch.gather(own, 1, nearest[..., None].expand(-1, -1, 2))
         d2 = (pxy / side - picked).pow(2).sum(-1)  # [F*P, S]
         r2 = cfg.rho**2
-        cover_gm = (d2 * r2 / (d2 + r2)).mean(-1).reshape(Fn, P)
-        cover = (cover_gm * active).sum() / active.sum().clamp_min(1) / r2
+        cover_gm = (d2 / (d2 + r2)).mean(-1).reshape(Fn, P)
+        cover = (cover_gm * active).sum() / active.sum().clamp_min(1)
 
         loss = (
             cfg.w_inside * inside / (cfg.rho**2)
             + cfg.w_cover * cover
             + cfg.w_temporal * temporal_smoothness(pose, transl)
-            + cfg.w_pose_prior * (pose - pose0).pow(2).sum(-1).mean()
-            + cfg.w_shape_prior * (shape - shape0).pow(2).sum(-1).mean()
-            + cfg.w_translation_prior * (transl - transl0).pow(2).sum(-1).mean()
+            + cfg.w_pose_prior * pose_prior(pose, pose0)
+            + cfg.w_shape_prior * shape_prior(shape, shape0)
+            + cfg.w_translation_prior * translation_prior(transl, transl0)
         )
         if use_kp:
             kp3 = torch.einsum("kv,bvc->bkc", reg, skinned[:, n_sil:]).reshape(Fn, P * reg.shape[0], 3)
-            kc = kp3 @ R.transpose(-1, -2) + t[:, None]
-            kuv = (kc @ K.transpose(-1, -2))
-            kuv = (kuv[..., :2] / kuv[..., 2:].clamp_min(1e-3)).reshape(Fn, P, -1, 2)
-            e2 = ((kuv - kp_target[..., :2]) / side).pow(2).sum(-1)
-            rk2 = cfg.rho_keypoints**2
-            gm = e2 * rk2 / (e2 + rk2) / rk2
-            conf = kp_target[..., 2]
-            loss = loss + cfg.w_keypoints * (gm * conf).sum() / conf.sum().clamp_min(1)
+            kuv = cams.project(kp3)[0].reshape(Fn, P, -1, 2)
+            loss = loss + cfg.w_keypoints * keypoints_2d(kuv, kp_target, cfg.rho_keypoints * side)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

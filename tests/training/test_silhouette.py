@@ -20,19 +20,6 @@ from multiply.training.silhouette import SilhouetteFitConfig, fit_to_masks
 F_, P, H, W = 6, 2, 96, 96
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope="module")
-def body() -> AnnyBody:
-    return AnnyBody()
-
-
 def _cameras() -> Camera:
     R, t = look_at(torch.tensor([0.0, -4.0, 0.9]), torch.tensor([0.0, 0.0, 0.9]), torch.tensor([0.0, 0.0, 1.0]))
     K = torch.tensor([[110.0, 0.0, W / 2], [0.0, 110.0, H / 2], [0.0, 0.0, 1.0]])

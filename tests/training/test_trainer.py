@@ -34,21 +34,6 @@ TRAIN = TrainerConfig(
 )
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _one_thread():
-    """On the shared 2-core CPU, OpenMP threads waiting for each other make these small ops
-    up to 30x slower under load; one thread keeps the module at a few seconds."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-@pytest.fixture(scope="module")
-def body() -> AnnyBody:
-    return AnnyBody()
-
-
 def _cameras() -> Camera:
     R, t = look_at(torch.tensor([0.0, -3.5, 0.0]), torch.zeros(3), torch.tensor([0.0, 0.0, 1.0]))
     K = torch.tensor([[80.0, 0.0, W / 2], [0.0, 80.0, H / 2], [0.0, 0.0, 1.0]])
