@@ -171,6 +171,10 @@ def _optimise_and_export(data, person_ids, preset, opts, device, out_dir, report
     checkpoint = out_dir / "checkpoint.pt"
     fresh = not checkpoint.exists()
     initial = None
+    t0 = time.perf_counter()
+    prior_note = _mask_prior(body, data, opts)
+    if prior_note is not None:
+        timings["mask_prior"] = time.perf_counter() - t0
     if fresh:
         t0 = time.perf_counter()
         initial = _initial_masks(body, data, preset, opts)
@@ -244,6 +248,7 @@ def _optimise_and_export(data, person_ids, preset, opts, device, out_dir, report
         "beta": float(scene.density.beta.detach()),
         "confidence": [dataclasses.asdict(r) for r in trainer.refreshes],
         "body_fit": fit_summary,
+        "mask_prior": prior_note,
     }
     (out_dir / "report.json").write_text(json.dumps(rep, indent=1))
     from multiply.export.report import write_report
@@ -255,6 +260,36 @@ def _optimise_and_export(data, person_ids, preset, opts, device, out_dir, report
 def _uses_segmenter(opts: ReconstructOptions) -> bool:
     # Re-prompting refines imperfect masks; ground-truth masks would only get worse.
     return not (opts.init_from is not None and opts.init_masks == "gt")
+
+
+def _mask_prior(body, data, opts: ReconstructOptions) -> str | None:
+    """Give the segmenter BlazePose person masks when the bodies were given, not perceived.
+
+    Perception supplies this prior on the raw-video path; with ``--init-from`` and segmented
+    masks the landmark model runs on the ROI of each initial body instead (about a second for
+    32 frames x 2 people). Returns what was done, for the report; None when no segmenter runs.
+    """
+    if not _uses_segmenter(opts) or data.mask_prior is not None:
+        return None if not _uses_segmenter(opts) else "perception"
+    from multiply.perception.blazepose import BlazePose
+    from multiply.perception.mask_prior import mask_prior_from_bodies
+    from multiply.rendering.raster import instance_masks, rasterize
+    from multiply.training.bodies import BodyParams
+
+    try:
+        model = BlazePose()
+    except MultiplyError as exc:  # the prior is optional: say so in the report and go on
+        return f"none ({exc.message})"
+    bodies = BodyParams(body, data.init).to(data.images.device)
+    with torch.no_grad():
+        kp = bodies.posed_all().keypoints.reshape(data.frames, data.persons, -1, 3).cpu()
+        verts = bodies.posed_all().vertices.reshape(data.frames, data.persons, -1, 3).cpu()
+    uv = torch.stack([data.cameras[f].project(kp[f])[0] for f in range(data.frames)]).numpy()
+    faces = [bodies.body.faces.cpu()] * data.persons
+    sil = np.stack([instance_masks(rasterize(list(verts[f]), faces, data.cameras[f]), data.persons).numpy() for f in range(data.frames)])
+    prior = mask_prior_from_bodies(data.images.cpu().numpy(), uv, sil, model)
+    data.mask_prior = torch.from_numpy(prior)
+    return "blazepose landmarks on the initial bodies' ROIs"
 
 
 def _initial_masks(body, data, preset, opts: ReconstructOptions):

@@ -11,6 +11,7 @@ most ``max_side`` pixels for speed):
 * definite background: outside the *allowed* region (the box grown by ``box_margin``, the mask
   prompt and the prior grown by a ``ring``), on ``exclude`` pixels and on negative-point discs;
 * definite foreground: positive-point discs;
+* definite foreground also where the prior exceeds ``prior_definite``;
 * probable foreground: the mask prompt eroded by ``erode`` and pixels where the prior exceeds
   ``prior_threshold``; with neither, the box interior (what ``GC_INIT_WITH_RECT`` would do);
 * probable background: the rest of the allowed region (the ring around the mask prompt).
@@ -77,6 +78,11 @@ class PromptedConfig:
     """Leave pixels of ``exclude`` that the own mask prompt also covers to GrabCut."""
     prior_threshold: float = 0.5
     """Prior values above this are probable foreground."""
+    prior_definite: float | None = 0.8
+    """Prior values above this are DEFINITE foreground (None: never). A confident learned prior
+    is more reliable than GrabCut's colour models where clothing resembles the background; on
+    the hug ablation (BlazePose prior) initial-mask IoU 0.659 (None) -> 0.683 (0.8);
+    0.7 gave 0.693 but over-grows a shifted, blurred prior (tests/segmentation)."""
     points_margin: float = 0.5
     """With points only: their box is grown by this fraction of its size (at least
     ``points_min_grow`` of the image's shorter side) and used as the box (a weak fallback)."""
@@ -212,6 +218,8 @@ class PromptedSegmenter:
         radius = max(cfg.point_radius * diag, cfg.min_point_radius_px) * scale
         labels[_disc_mask(shape, pts(prompts.positive), radius)] = cv2.GC_FGD
         labels[_disc_mask(shape, pts(prompts.negative), radius)] = cv2.GC_BGD
+        if prompts.prior is not None and cfg.prior_definite is not None:
+            labels[to_work(prompts.prior > cfg.prior_definite) & allowed] = cv2.GC_FGD
         own = None
         if prompts.mask is not None and prompts.mask.any():
             own = to_work(prompts.mask)

@@ -147,3 +147,19 @@ def test_prompts_drop_non_finite_points():
     p = Prompts(positive=[[1.0, 2.0], [np.nan, 3.0]], negative=np.zeros((0, 2)), box=(9, 8, 1, 2))
     assert p.positive.tolist() == [[1.0, 2.0]] and p.negative.shape == (0, 2)
     assert p.box == (1.0, 2.0, 9.0, 8.0)  # corners sorted
+
+
+def test_confident_prior_is_definite_foreground_where_colours_mislead():
+    """Half the disc takes the background's colours: GrabCut alone drops it, a confident prior keeps it."""
+    img, truth = disc_scene()
+    rng = np.random.default_rng(1)
+    ys, xs = np.mgrid[0 : truth.shape[0], 0 : truth.shape[1]]
+    camouflaged = truth & (xs < truth.shape[1] / 2)
+    img[camouflaged] = rng.integers(70, 150, (int(camouflaged.sum()), 3))
+    prior = truth.astype(np.float32) * 0.9
+    off = PromptedSegmenter(PromptedSegmenter().config.__class__(prior_definite=None)).segment(img, Prompts(prior=prior))
+    on = PromptedSegmenter().segment(img, Prompts(prior=prior))
+    assert PromptedSegmenter().config.prior_definite is not None  # the default uses it
+    assert mask_iou(on.mask, truth) > 0.95
+    assert mask_iou(on.mask, truth) > mask_iou(off.mask, truth) + 0.1
+    assert on.mask[camouflaged].mean() > 0.95
