@@ -17,6 +17,8 @@ import numpy as np
 import pytest
 import trimesh
 
+from tests.perception.conftest import blazepose_assets  # noqa: F401 - fixture (fetches the models)
+
 ROOT = Path(__file__).resolve().parents[2]
 VALIDATOR = ROOT / "tools" / "gltf" / "validate.mjs"
 FAST = ["--steps", "40", "--no-prompting", "--no-alternation", "--no-contact", "--quiet"]
@@ -133,3 +135,22 @@ def test_no_people_in_initialisation_exits_2(scene: Path, tmp_path: Path) -> Non
 def test_evaluate_neither_directory_exits_2(tmp_path: Path) -> None:
     res = run("evaluate", str(tmp_path), str(tmp_path), "--json")
     assert res.returncode == 2 and res.stderr.strip().count("\n") == 0
+
+
+@pytest.mark.slow
+@pytest.mark.usefixtures("blazepose_assets")
+def test_segmented_initial_masks_use_the_blazepose_prior(scene: Path, tmp_path: Path) -> None:
+    """``--init-masks bodies``: the landmark model runs on the bodies' ROIs and its person masks
+    prompt the segmenter (reported), and every person keeps a mask in every frame."""
+    out = tmp_path / "segmented"
+    res = run("reconstruct", str(scene / "video.mp4"), "--out", str(out), "--init-from", str(scene / "gt"),
+              "--init-masks", "bodies", "--steps", "20", "--no-alternation", "--no-contact", "--quiet")
+    assert res.returncode == 0, res.stderr[-2000:]
+    report = json.loads((out / "report.json").read_text())
+    assert report["mask_prior"].startswith("blazepose"), report["mask_prior"]
+    assert report["timings_s"]["mask_prior"] > 0
+    assert report["confidence"] and 0 < report["confidence"][0]["threshold"] <= 1
+    from PIL import Image
+
+    ids = [np.asarray(Image.open(p)) for p in sorted((out / "masks").glob("*.png"))]
+    assert len(ids) == 4 and all({1, 2} <= set(np.unique(m)) for m in ids)
