@@ -226,6 +226,7 @@ def _optimise_and_export(data, person_ids, preset, opts, device, out_dir, report
     export.write_people(out_dir, people, data.frame_ids, opts.posed_meshes)
     export.write_scene(out_dir, people, data)
     export.write_poses(out_dir, scene, person_ids, data.frame_ids)
+    export.write_cameras(out_dir, data)
     export.write_masks(out_dir, people, data)
     rendered = export.write_renders(out_dir, scene, data, preset.render_frames)
     timings["export"] = time.perf_counter() - t0

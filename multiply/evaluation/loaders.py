@@ -77,6 +77,12 @@ class SceneRecord:
     meshes: list[PersonMeshes | None]  # per person; None where the person has no mesh file
     masks_dir: Path | None
     novel_dir: Path | None = None  # ground truth only: the sibling novel-camera directory
+    # Reconstructions: their own cameras (cameras.json, keyed by frame id), or None (the gt's world).
+    cameras: dict[int, Camera] | None = None
+    # False when the ids are not the ground truth's (a raw-video run numbers its tracks itself).
+    ids_from_gt: bool = True
+    # Per frame (4x4) taking this record's world into the ground truth's; applied by the protocol.
+    to_gt_world: dict[int, np.ndarray] | None = None
     _row: dict[int, int] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -209,11 +215,21 @@ def load_reconstruction_record(out_dir: Path) -> SceneRecord:
                 verts = verts[None]
             meshes.append(PersonMeshes(z["faces"].astype(np.int64).reshape(-1, 3), verts, colors, fids))
     body_model = str(poses["body_model"]) if "body_model" in poses else "unknown"
+    cameras = None
+    if (out_dir / "cameras.json").is_file():
+        data = json.loads((out_dir / "cameras.json").read_text())
+        cams = load_cameras(out_dir / "cameras.json")
+        cameras = dict(zip((int(f) for f in data.get("frame_ids", range(len(cams)))), cams, strict=True))
+    ids_from_gt = True
+    if (out_dir / "report.json").is_file():
+        options = json.loads((out_dir / "report.json").read_text()).get("options")
+        ids_from_gt = not (isinstance(options, dict) and options.get("init_from") is None)
     return SceneRecord(
         root=out_dir, is_gt=False, person_ids=ids, frame_ids=frame_ids, body_model=body_model,
         shape=poses.get("shape"), pose=poses.get("pose"), translation=poses.get("translation"),
         joints=poses.get("joints"), keypoints=poses.get("keypoints"), meshes=meshes,
         masks_dir=out_dir / "masks" if (out_dir / "masks").is_dir() else None,
+        cameras=cameras, ids_from_gt=ids_from_gt,
     )
 
 

@@ -132,13 +132,53 @@ def _centroid(rec: SceneRecord, p: int, frame: int) -> np.ndarray:
         if arr is not None:
             return np.asarray(arr[r, p]).mean(axis=0)
     if rec.translation is not None:
-        return np.asarray(rec.translation[r, p])
+        c = np.asarray(rec.translation[r, p], np.float64)
+        M = None if rec.to_gt_world is None else rec.to_gt_world.get(int(frame))
+        return c if M is None else M[:3, :3] @ c + M[:3, 3]
     return np.full(3, np.nan)
+
+
+def _into_gt_world(pred: SceneRecord, gt_cams: list[Camera]) -> None:
+    """Move a reconstruction that has its own cameras into the ground truth's world, per frame.
+
+    A raw-video run lives in its camera's frame; a point there is compared with the ground
+    truth in camera space, so ``X_gt = R_g^T (R_p X + t_p - t_g)`` for each frame's cameras.
+    For ``--init-from`` runs both cameras agree and this is the identity. Intrinsics are not
+    used: a wrong focal length shows up as wrong depths, which the metrics should see.
+    """
+    if pred.cameras is None:
+        return
+    missing = [int(f) for f in pred.frame_ids if int(f) not in pred.cameras or int(f) >= len(gt_cams)]
+    if missing:
+        raise MultiplyError("invalid_input", f"{pred.root}/cameras.json or the ground truth lacks cameras of frames {missing[:5]}")
+    pred.to_gt_world = {}
+    for f in map(int, pred.frame_ids):
+        cp, cg = pred.cameras[f], gt_cams[f]
+        Rp, tp = cp.R.double().numpy(), cp.t.double().numpy()
+        Rg, tg = cg.R.double().numpy(), cg.t.double().numpy()
+        M = np.eye(4)
+        M[:3, :3], M[:3, 3] = Rg.T @ Rp, Rg.T @ (tp - tg)
+        pred.to_gt_world[f] = M
+
+    def move(points: np.ndarray, f: int) -> np.ndarray:
+        M = pred.to_gt_world[f]
+        return (np.asarray(points, np.float64) @ M[:3, :3].T + M[:3, 3]).astype(np.asarray(points).dtype)
+
+    for arr in (pred.joints, pred.keypoints):
+        if arr is not None:
+            for r, f in enumerate(pred.frame_ids):
+                arr[r] = move(arr[r], int(f))
+    for mesh in pred.meshes:
+        if mesh is not None and not mesh.empty:
+            mesh.vertices = mesh.vertices.copy()
+            for r, f in enumerate(mesh.frame_ids):
+                if int(f) in pred.to_gt_world:
+                    mesh.vertices[r] = move(mesh.vertices[r], int(f))
 
 
 def _match(pred: SceneRecord, gt: SceneRecord, frames: list[int]) -> tuple[list[int | None], str]:
     """For each gt person, the index of its predicted person (None: missed), and the method."""
-    if pred.num_people == gt.num_people and set(pred.person_ids) == set(gt.person_ids):
+    if pred.ids_from_gt and pred.num_people == gt.num_people and set(pred.person_ids) == set(gt.person_ids):
         return [pred.person_ids.index(pid) for pid in gt.person_ids], "id"
     cost = np.zeros((gt.num_people, pred.num_people))
     for g in range(gt.num_people):
@@ -249,7 +289,12 @@ def _naked(rec: SceneRecord, p: int, frames: list[int]) -> np.ndarray:
     pose = torch.as_tensor(np.asarray(rec.pose[rows, p], np.float32))
     trans = torch.as_tensor(np.asarray(rec.translation[rows, p], np.float32))
     with torch.no_grad():
-        return body(shape.contiguous(), pose, trans).vertices.double().numpy()
+        verts = body(shape.contiguous(), pose, trans).vertices.double().numpy()
+    if rec.to_gt_world is not None:  # a reconstruction in its own camera's world
+        for i, f in enumerate(frames):
+            M = rec.to_gt_world[int(f)]
+            verts[i] = verts[i] @ M[:3, :3].T + M[:3, 3]
+    return verts
 
 
 def _body_reason(rec: SceneRecord, what: str) -> str | None:
@@ -462,6 +507,7 @@ def _evaluate(recon_dir: Path, gt_dir: Path, max_frames: int) -> dict:
     cams = load_cameras(gt.root / "cameras.json")
     if len(cams) < len(gt.frame_ids):
         raise MultiplyError("invalid_input", f"{gt.root}/cameras.json has fewer cameras than frames")
+    _into_gt_world(pred, cams)
     frames = _select_frames(pred, gt, max_frames)
     match, method = _match(pred, gt, frames)
     notes: dict[str, str] = {}

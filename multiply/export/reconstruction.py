@@ -8,6 +8,7 @@ Layout under the output directory (see docs/outputs.md):
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -88,6 +89,17 @@ def write_scene(out: Path, people: list[PersonMesh], data: SceneData, frame: int
     cam = data.cameras[frame]
     meshes = [(p.id, p.posed[frame], p.faces, p.colors) for p in people if len(p.faces)]
     write_scene_glb(out / "scene.glb", meshes, cam.R.numpy(), cam.t.numpy())
+
+
+def write_cameras(out: Path, data) -> None:
+    """``cameras.json``: the camera of every optimised frame, in the reconstruction's world.
+
+    Raw-video runs live in their own camera's frame (focal ``max(H, W)`` unless given), not in
+    any ground truth's; ``multiply evaluate`` uses this file to compare them in camera space.
+    """
+    frames = [{k: v for k, v in data.cameras[f].to_dict().items() if k in ("K", "R", "t")} for f in range(data.frames)]
+    cam = data.cameras[0]
+    (out / "cameras.json").write_text(json.dumps({"width": cam.width, "height": cam.height, "frame_ids": list(map(int, data.frame_ids)), "frames": frames}))
 
 
 def write_poses(out: Path, scene: LayeredScene, person_ids: list[str], frame_ids: list[int]) -> None:

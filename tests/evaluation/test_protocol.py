@@ -420,3 +420,37 @@ def test_contacts_on_clothed_surfaces_map_to_naked_vertices() -> None:
     from multiply.evaluation.pose import contact_distance_mm
 
     assert contact_distance_mm(naked_a, naked_b, pairs) == pytest.approx(50.0)
+
+
+def test_reconstruction_in_its_own_camera_frame_is_moved_and_matched_by_position(scene: Path, tmp_path: Path) -> None:
+    """A raw-video run: world = its camera's frame (cameras.json with R = I, t = 0), tracks
+    numbered by itself (same id strings as the gt, other people behind them). Scored in camera
+    space it is the ground truth again; a wrong camera translation shows up as error."""
+    from multiply.evaluation.loaders import load_cameras
+
+    cams = load_cameras(scene / "gt" / "cameras.json")
+
+    def to_camera(points: np.ndarray) -> np.ndarray:  # [F, ..., 3] gt world -> each frame's camera
+        return np.stack([np.asarray(x, np.float64) @ cams[f].R.double().numpy().T + cams[f].t.double().numpy()
+                         for f, x in enumerate(points)]).astype(np.float32)
+
+    def write(out: Path, t: list[float]) -> Path:
+        as_reconstruction(scene / "gt", out, ids=["0", "1"], people=[1, 0], vertices=lambda p, v, f: to_camera(v))
+        z = dict(np.load(out / "poses.npz"))
+        z["joints"], z["keypoints"] = to_camera(z["joints"]), to_camera(z["keypoints"])
+        np.savez_compressed(out / "poses.npz", **z)
+        own = {"K": cams[0].K.tolist(), "R": np.eye(3).tolist(), "t": t}
+        (out / "cameras.json").write_text(json.dumps({"width": cams[0].width, "height": cams[0].height,
+                                                      "frame_ids": list(range(FRAMES)), "frames": [own] * FRAMES}))
+        (out / "report.json").write_text(json.dumps({"options": {"init_from": None}}))
+        return out
+
+    r = evaluate(write(tmp_path / "own", [0.0, 0.0, 0.0]), scene / "gt", max_frames=2)
+    _check_contract(r)
+    assert r["matching"] == "hungarian"
+    assert [p["matched_id"] for p in r["per_person"]] == ["1", "0"]
+    assert r["chamfer_cm"] == pytest.approx(0.0, abs=1e-3) and r["v_iou"] > 0.99  # float32 round trips
+    assert r["mpjpe_mm"] == pytest.approx(0.0, abs=0.05)
+    off = evaluate(write(tmp_path / "off", [0.0, 0.0, 0.05]), scene / "gt", max_frames=2)  # 5 cm deeper
+    assert off["mpjpe_mm"] == pytest.approx(50.0, abs=0.1)
+    assert off["aligned"]["mpjpe_mm"] == pytest.approx(0.0, abs=0.05)
