@@ -75,23 +75,29 @@ def measure(work: Path, case: dict, steps: int, fit_iterations: int) -> dict:
 
 
 def plot(rows: dict, path: Path) -> None:
+    """Top: projected minutes of a full preview run. Bottom: ms per training step and per fit iteration."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
-    for ax, (sweep, key, label) in zip(axes, [("frames", "frames", "frames"), ("people", "people", "people"),
-                                              ("resolution", "side", "image side (px)")], strict=True):
+    fig, axes = plt.subplots(2, 3, figsize=(12, 6), sharex="col")
+    for col, (sweep, key, label) in enumerate([("frames", "frames", "frames"), ("people", "people", "people"),
+                                               ("resolution", "side", "image side (px)")]):
         xs = [r[key] for r in rows[sweep]]
-        ax.plot(xs, [r["projected_preview_s"] / 60 for r in rows[sweep]], "o-", label="projected preview run (min)")
-        ax.plot(xs, [r["optimise_s_per_step"] * 1000 / 60 for r in rows[sweep]], "s--", label="ms per step / 60")
-        ax.set_xlabel(label)
-        ax.set_xticks(xs)
-        ax.grid(alpha=0.3)
-    axes[0].set_ylabel("minutes")
-    axes[0].legend(fontsize=8)
-    fig.suptitle("preview cost, 2 people hug 32 frames 256 px unless varied (2-core CPU)")
+        top, bottom = axes[0, col], axes[1, col]
+        top.plot(xs, [r["projected_preview_s"] / 60 for r in rows[sweep]], "o-")
+        bottom.plot(xs, [r["optimise_s_per_step"] * 1000 for r in rows[sweep]], "s-", label="training step")
+        bottom.plot(xs, [r["fit_s_per_iteration"] * 1000 for r in rows[sweep]], "^--", label="body-fit iteration")
+        for ax in (top, bottom):
+            ax.set_ylim(bottom=0)
+            ax.grid(alpha=0.3)
+        bottom.set_xlabel(label)
+        bottom.set_xticks(xs)
+    axes[0, 0].set_ylabel("projected preview run (min)")
+    axes[1, 0].set_ylabel("ms")
+    axes[1, 0].legend(fontsize=8)
+    fig.suptitle("preview cost; 2 people, hug, 32 frames, 256 px unless varied (2-core CPU)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
@@ -103,11 +109,15 @@ def main() -> None:
     ap.add_argument("--fit-iterations", type=int, default=40)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "cost_scaling.json")
     ap.add_argument("--plot", type=Path, default=ROOT / "docs" / "cost_scaling.png")
+    ap.add_argument("--plot-only", action="store_true", help="redraw the plot from --out without running")
     args = ap.parse_args()
+    if args.plot_only:
+        plot(json.loads(args.out.read_text())["rows"], args.plot)
+        return
     rows: dict[str, list] = {}
     cache: dict[str, dict] = {}
     print(f"{'sweep':10s} {'people':>6s} {'frames':>6s} {'side':>5s} {'ms/step':>8s} {'fit ms/it':>9s} {'build s':>7s} "
-          f"{'export s':>8s} {'RSS MB':>7s} {'preview min':>11s}")
+          f"{'export s':>8s} {'preview min':>11s}")
     for sweep, cases in SWEEPS.items():
         rows[sweep] = []
         for case in cases:

@@ -130,4 +130,16 @@ def render_table(rows: list[dict]) -> str:
         if r.get("stage_seconds"):
             stages = ", ".join(f"{k} {v:.0f}" for k, v in {**r["timings_s"], **r["stage_seconds"]}.items())
             lines.append(f"| {r['scene']} | {r['method']} | {stages} |")
+    lines += ["", "## Other benchmark scripts", "",
+              "Each prints its figures; run them from the repository root.", "",
+              "* `benchmarks/cost_scaling.py`: how a preview run's cost grows with frames, people and",
+              "  resolution (`benchmarks/cost_scaling.json`, plot below).",
+              "* `benchmarks/speedup.py`: the preview run against an older commit, side by side",
+              "  (`benchmarks/speedup_2p_hug.json`).",
+              "* `benchmarks/novel_view_ceiling.py`: the novel-view PSNR that ground-truth geometry with",
+              "  colours observed in the input reaches (see docs/evaluation.md, Novel view).",
+              "* `benchmarks/bench_fields.py` (field throughput against the MLP reference),",
+              "  `benchmarks/profile_step.py` (per-step breakdown), `benchmarks/bench_perception_synth.py`,",
+              "  `benchmarks/long_video.py`, `benchmarks/bench_raster.py`, `benchmarks/load_api.py`.", "",
+              "![preview cost against frames, people and resolution](cost_scaling.png)"]
     return "\n".join(lines) + "\n"
