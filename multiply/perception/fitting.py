@@ -57,6 +57,12 @@ class FitConfig:
     w_ground: float = 2.0  # lower ankle on the shared ground plane (robust, metres)
     ground_scale: float = 0.1  # metres; scale of the robust ground penalty
     w_ground_roll: float = 10.0  # keeps the ground normal in the camera's y-z plane (no roll)
+    # BlazePose's 3D world landmarks (hip-centred, camera-aligned axes): 1 - cos between the
+    # body's and the landmarks' bone directions. 2D keypoints cannot tell a torso leaning
+    # towards the camera from an upright one, nor an arm reaching forward from one hanging.
+    # Off by default: measured mixed on synthetic raw video (2p wave, root-relative MPJPE of
+    # the two people 68.6 / 117.0 mm without, 74.5 / 110.2 with 1.0; end-to-end V-IoU 0.203 both).
+    w_bones_3d: float = 0.0
 
 
 @dataclass
@@ -136,10 +142,31 @@ def viterbi(cost: np.ndarray, switch: float) -> np.ndarray:
     return states
 
 
+# COCO-17 bones whose 3D direction the world landmarks constrain: limbs, shoulders, hips, and
+# the torso (hip centre -> shoulder centre, written with the pseudo-indices 17 and 18).
+BONES_3D = ((5, 7), (7, 9), (6, 8), (8, 10), (11, 13), (13, 15), (12, 14), (14, 16), (5, 6), (11, 12), (17, 18))
+TORSO_BONES = (8, 9, 10)  # shoulders, hips, hip centre -> shoulder centre: the body's facing
+TORSO_WEIGHT = 10.0  # per unit of (1 - cos), against the hypothesis' reprojection cost
+
+
+def _with_centres(x: Tensor) -> Tensor:
+    """[..., 17, C] -> [..., 19, C]: appends the hip centre (17) and the shoulder centre (18)."""
+    return torch.cat([x, x[..., [11, 12], :].mean(-2, keepdim=True), x[..., [5, 6], :].mean(-2, keepdim=True)], -2)
+
+
+def bone_directions(points: Tensor) -> Tensor:
+    """Unit directions [..., B, 3] of BONES_3D for COCO points [..., 17, 3]."""
+    x = _with_centres(points)
+    a, b = (torch.tensor(i) for i in zip(*BONES_3D, strict=True))
+    d = x[..., b, :] - x[..., a, :]
+    return d / d.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+
+
 class _Problem:
     """Data shared by the stages: targets, camera, the keypoint model and its shape terms."""
 
-    def __init__(self, keypoints: np.ndarray, K: Tensor, size: tuple[int, int], body, cfg: FitConfig) -> None:
+    def __init__(self, keypoints: np.ndarray, K: Tensor, size: tuple[int, int], body, cfg: FitConfig,
+                 world: np.ndarray | None = None) -> None:
         target = torch.as_tensor(keypoints, dtype=torch.float32).clone()
         target[..., 2] = torch.where(target[..., 2] >= cfg.keypoint_threshold, target[..., 2], torch.zeros(()))
         self.target, self.K, self.cfg = target, K.float(), cfg
@@ -152,6 +179,14 @@ class _Problem:
         self.M0, self.joints0 = (x.detach() for x in self.model.shape_terms(shape0))
         self.axes = T.flexion_axes(self.joints0[0], self.names)
         self.shape_terms = T.LinearisedShape(self.model)
+        self.bones = self.bone_weights = None
+        if world is not None and cfg.w_bones_3d > 0:  # [F, P, 17, 3] COCO world landmarks
+            w = torch.as_tensor(world, dtype=torch.float32)
+            seen = (w.abs().sum(-1) > 0).float() * (target[..., 2] > 0).float()  # observed and confident
+            seen = _with_centres(seen[..., None])[..., 0]
+            a, b = (torch.tensor(i) for i in zip(*BONES_3D, strict=True))
+            self.bones = bone_directions(w)
+            self.bone_weights = seen[..., a] * seen[..., b]  # [F, P, B]
 
     def keypoints(self, M: Tensor, joints: Tensor, rot: Tensor, transl: Tensor) -> Tensor:
         """Keypoints [..., F, P, 17, 3] for rotations [..., F, P, J, 3, 3] (shape terms per P)."""
@@ -192,7 +227,12 @@ def _global_stage(prob: _Problem, depth: Tensor) -> tuple[Tensor, Tensor]:
         opt.step()
     with torch.no_grad():
         R = Rh @ axis_angle_to_matrix(delta)
-        rep = prob.reprojection(prob.keypoints(prob.M0, prob.joints0, T.rotation_stack(R, body_pose), t))
+        kp = prob.keypoints(prob.M0, prob.joints0, T.rotation_stack(R, body_pose), t)
+        rep = prob.reprojection(kp)
+        if prob.bones is not None:  # the torso's 3D facing separates hypotheses 2D cannot
+            torso = list(TORSO_BONES)
+            cos = (bone_directions(kp)[..., torso, :] * prob.bones[..., torso, :]).sum(-1)
+            rep = rep + TORSO_WEIGHT * cfg.w_bones_3d * ((1 - cos) * prob.bone_weights[..., torso]).sum(-1)
     choice = np.stack([viterbi(rep[:, :, p].T.numpy(), cfg.switch_penalty) for p in range(prob.P)], 1)
     idx = torch.from_numpy(choice)[None, ..., None]
     R_sel = torch.gather(R, 0, idx[..., None].expand(1, prob.F, prob.P, 3, 3))[0]
@@ -210,6 +250,9 @@ def _losses(prob: _Problem, state: dict[str, Tensor], R0: Tensor, exact: bool = 
     kp = prob.keypoints(M, joints, T.rotation_stack(R, body), t)
     full = torch.cat([torch.zeros_like(body[..., :1, :]), body], -2)
     loss = prob.reprojection(kp).mean()
+    if prob.bones is not None:
+        cos = (bone_directions(kp) * prob.bones).sum(-1)
+        loss = loss + cfg.w_bones_3d * ((1 - cos) * prob.bone_weights).sum() / prob.bone_weights.sum().clamp_min(1)
     loss = loss + cfg.w_pose * body.pow(2).sum((-1, -2)).mean()
     loss = loss + cfg.w_limits * T.joint_limit_penalty(full, prob.axes).mean()
     loss = loss + cfg.w_shape * (shape - 0.5).pow(2).sum(-1).mean()
@@ -272,13 +315,18 @@ def fit_bodies_detailed(perception, camera: Camera, body, config: FitConfig | No
     """Fit ``body`` to ``perception.keypoints`` ([F, P, 17, 3]; an array works too)."""
     cfg = config or FitConfig()
     keypoints = np.asarray(getattr(perception, "keypoints", perception), dtype=np.float32)
+    world = getattr(perception, "world_landmarks", None)
+    if world is not None:
+        from multiply.perception.keypoints import COCO_FROM_BLAZEPOSE
+
+        world = np.asarray(world, np.float32)[..., COCO_FROM_BLAZEPOSE, :]
     K = camera.K.float().cpu()
     K = K[0] if K.ndim == 3 else K
     threads = torch.get_num_threads()
     torch.set_num_threads(cfg.threads)  # tiny tensors: more threads only add contention
     try:
         with torch.enable_grad():
-            prob = _Problem(keypoints, K, (camera.height, camera.width), body, cfg)
+            prob = _Problem(keypoints, K, (camera.height, camera.width), body, cfg, world)
             depth = initial_depth(prob.target, _rest_keypoints(prob), float(K[0, 0]), cfg.keypoint_threshold)
             R0, t0 = _global_stage(prob, depth)
             shape, R, body_pose, t, kp, plane = _refine(prob, R0, t0)

@@ -123,3 +123,37 @@ def test_frames_without_keypoints_are_filled(anny) -> None:
     fit = fit_bodies_detailed(target, cam, anny, FitConfig(iterations=80))
     assert np.isnan(fit.reprojection_px[1:3, 1]).all() and np.isfinite(fit.reprojection_px[:, 0]).all()
     assert (fit.init.translation[1:3, 1] - transl[1:3, 1]).norm(dim=-1).max() < 0.3
+
+
+def test_world_landmarks_resolve_what_2d_keypoints_cannot(anny) -> None:
+    """A torso bent towards the camera and an arm reaching forward look nearly the same in 2D
+    as upright ones; BlazePose's 3D world landmarks (hip-centred, camera axes) tell them apart."""
+    from types import SimpleNamespace
+
+    from multiply.perception.fitting import bone_directions
+    from multiply.perception.keypoints import COCO_FROM_BLAZEPOSE
+
+    names = anny.joint_names
+    shape, pose, transl = _scene(anny)
+    for j in ("spine1", "spine2", "spine3"):
+        pose[:, 0, names.index(j), 0] = 0.25  # bend about the lateral axis
+    pose[:, 0, names.index("left_shoulder"), 0] = -0.9
+    kp3 = _keypoints(anny, shape, pose, transl)
+    cam = Camera.from_focal(512.0, 512, 512)
+    uv, _ = cam.project(kp3)
+    target = torch.cat([uv, torch.ones(*uv.shape[:-1], 1)], -1).numpy()
+    world = np.zeros((*kp3.shape[:2], 33, 3), np.float32)
+    world[..., COCO_FROM_BLAZEPOSE, :] = (kp3 - kp3[..., [11, 12], :].mean(-2, keepdim=True)).numpy()
+
+    def bone_error(cfg: FitConfig) -> float:
+        init = fit_bodies(SimpleNamespace(keypoints=target, world_landmarks=world), cam, anny, cfg)
+        got = _keypoints(anny, init.shape, init.pose, init.translation)
+        cos = (bone_directions(got) * bone_directions(kp3)).sum(-1).clamp(-1, 1)
+        return float(torch.rad2deg(torch.acos(cos))[:, 0].mean())  # degrees, the bent person
+
+    without = bone_error(FitConfig(iterations=150, w_bones_3d=0.0))
+    with_3d = bone_error(FitConfig(iterations=150, w_bones_3d=1.0))
+    # Measured: 5.1 degrees mean bone error without, 3.8 with (exact keypoints; perspective
+    # already says much here, real detections are where the term matters most).
+    assert with_3d < 0.85 * without, (with_3d, without)
+    assert with_3d < 5.0, with_3d
