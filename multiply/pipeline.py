@@ -270,8 +270,10 @@ def _mask_prior(body, data, opts: ReconstructOptions) -> str | None:
     masks the landmark model runs on the ROI of each initial body instead (about a second for
     32 frames x 2 people). Returns what was done, for the report; None when no segmenter runs.
     """
-    if not _uses_segmenter(opts) or data.mask_prior is not None:
-        return None if not _uses_segmenter(opts) else "perception"
+    if not _uses_segmenter(opts):
+        return None
+    if data.mask_prior is not None:
+        return "perception"
     from multiply.perception.blazepose import BlazePose
     from multiply.perception.mask_prior import mask_prior_from_bodies
     from multiply.rendering.raster import instance_masks, rasterize
@@ -283,8 +285,9 @@ def _mask_prior(body, data, opts: ReconstructOptions) -> str | None:
         return f"none ({exc.message})"
     bodies = BodyParams(body, data.init).to(data.images.device)
     with torch.no_grad():
-        kp = bodies.posed_all().keypoints.reshape(data.frames, data.persons, -1, 3).cpu()
-        verts = bodies.posed_all().vertices.reshape(data.frames, data.persons, -1, 3).cpu()
+        posed = bodies.posed_all()
+    kp = posed.keypoints.reshape(data.frames, data.persons, -1, 3).cpu()
+    verts = posed.vertices.reshape(data.frames, data.persons, -1, 3).cpu()
     uv = torch.stack([data.cameras[f].project(kp[f])[0] for f in range(data.frames)]).numpy()
     faces = [bodies.body.faces.cpu()] * data.persons
     sil = np.stack([instance_masks(rasterize(list(verts[f]), faces, data.cameras[f]), data.persons).numpy() for f in range(data.frames)])

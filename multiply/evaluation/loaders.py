@@ -27,6 +27,7 @@ __all__ = [
     "PersonMeshes",
     "SceneRecord",
     "find_gt_dir",
+    "cameras_from_json",
     "load_cameras",
     "load_ground_truth_record",
     "load_record",
@@ -127,7 +128,11 @@ def read_image(path: Path) -> np.ndarray | None:
 
 def load_cameras(path: Path) -> list[Camera]:
     """``cameras.json`` (``{"frames": [{K, R, t[, width, height]}...], width, height}``)."""
-    data = json.loads(path.read_text())
+    return cameras_from_json(json.loads(path.read_text()))
+
+
+def cameras_from_json(data: dict) -> list[Camera]:
+    """The cameras of a parsed ``cameras.json``."""
     width, height = data.get("width"), data.get("height")
     cams = []
     for c in data["frames"]:
@@ -218,7 +223,7 @@ def load_reconstruction_record(out_dir: Path) -> SceneRecord:
     cameras = None
     if (out_dir / "cameras.json").is_file():
         data = json.loads((out_dir / "cameras.json").read_text())
-        cams = load_cameras(out_dir / "cameras.json")
+        cams = cameras_from_json(data)
         cameras = dict(zip((int(f) for f in data.get("frame_ids", range(len(cams)))), cams, strict=True))
     ids_from_gt = True
     if (out_dir / "report.json").is_file():

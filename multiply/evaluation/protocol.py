@@ -133,9 +133,13 @@ def _centroid(rec: SceneRecord, p: int, frame: int) -> np.ndarray:
             return np.asarray(arr[r, p]).mean(axis=0)
     if rec.translation is not None:
         c = np.asarray(rec.translation[r, p], np.float64)
-        M = None if rec.to_gt_world is None else rec.to_gt_world.get(int(frame))
-        return c if M is None else M[:3, :3] @ c + M[:3, 3]
+        return c if rec.to_gt_world is None else _transform(c, rec.to_gt_world[int(frame)])
     return np.full(3, np.nan)
+
+
+def _transform(points: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """Points [..., 3] through the 4x4 rigid transform ``M``, in float64."""
+    return np.asarray(points, np.float64) @ M[:3, :3].T + M[:3, 3]
 
 
 def _into_gt_world(pred: SceneRecord, gt_cams: list[Camera]) -> None:
@@ -160,20 +164,16 @@ def _into_gt_world(pred: SceneRecord, gt_cams: list[Camera]) -> None:
         M[:3, :3], M[:3, 3] = Rg.T @ Rp, Rg.T @ (tp - tg)
         pred.to_gt_world[f] = M
 
-    def move(points: np.ndarray, f: int) -> np.ndarray:
-        M = pred.to_gt_world[f]
-        return (np.asarray(points, np.float64) @ M[:3, :3].T + M[:3, 3]).astype(np.asarray(points).dtype)
-
     for arr in (pred.joints, pred.keypoints):
         if arr is not None:
             for r, f in enumerate(pred.frame_ids):
-                arr[r] = move(arr[r], int(f))
+                arr[r] = _transform(arr[r], pred.to_gt_world[int(f)])
     for mesh in pred.meshes:
         if mesh is not None and not mesh.empty:
             mesh.vertices = mesh.vertices.copy()
             for r, f in enumerate(mesh.frame_ids):
                 if int(f) in pred.to_gt_world:
-                    mesh.vertices[r] = move(mesh.vertices[r], int(f))
+                    mesh.vertices[r] = _transform(mesh.vertices[r], pred.to_gt_world[int(f)])
 
 
 def _match(pred: SceneRecord, gt: SceneRecord, frames: list[int]) -> tuple[list[int | None], str]:
@@ -292,8 +292,7 @@ def _naked(rec: SceneRecord, p: int, frames: list[int]) -> np.ndarray:
         verts = body(shape.contiguous(), pose, trans).vertices.double().numpy()
     if rec.to_gt_world is not None:  # a reconstruction in its own camera's world
         for i, f in enumerate(frames):
-            M = rec.to_gt_world[int(f)]
-            verts[i] = verts[i] @ M[:3, :3].T + M[:3, 3]
+            verts[i] = _transform(verts[i], rec.to_gt_world[int(f)])
     return verts
 
 

@@ -91,7 +91,7 @@ def write_scene(out: Path, people: list[PersonMesh], data: SceneData, frame: int
     write_scene_glb(out / "scene.glb", meshes, cam.R.numpy(), cam.t.numpy())
 
 
-def write_cameras(out: Path, data) -> None:
+def write_cameras(out: Path, data: SceneData) -> None:
     """``cameras.json``: the camera of every optimised frame, in the reconstruction's world.
 
     Raw-video runs live in their own camera's frame (focal ``max(H, W)`` unless given), not in

@@ -145,6 +145,7 @@ def viterbi(cost: np.ndarray, switch: float) -> np.ndarray:
 # COCO-17 bones whose 3D direction the world landmarks constrain: limbs, shoulders, hips, and
 # the torso (hip centre -> shoulder centre, written with the pseudo-indices 17 and 18).
 BONES_3D = ((5, 7), (7, 9), (6, 8), (8, 10), (11, 13), (13, 15), (12, 14), (14, 16), (5, 6), (11, 12), (17, 18))
+_BONE_FROM, _BONE_TO = (torch.tensor(i) for i in zip(*BONES_3D, strict=True))
 TORSO_BONES = (8, 9, 10)  # shoulders, hips, hip centre -> shoulder centre: the body's facing
 TORSO_WEIGHT = 10.0  # per unit of (1 - cos), against the hypothesis' reprojection cost
 
@@ -157,8 +158,7 @@ def _with_centres(x: Tensor) -> Tensor:
 def bone_directions(points: Tensor) -> Tensor:
     """Unit directions [..., B, 3] of BONES_3D for COCO points [..., 17, 3]."""
     x = _with_centres(points)
-    a, b = (torch.tensor(i) for i in zip(*BONES_3D, strict=True))
-    d = x[..., b, :] - x[..., a, :]
+    d = x[..., _BONE_TO, :] - x[..., _BONE_FROM, :]
     return d / d.norm(dim=-1, keepdim=True).clamp_min(1e-6)
 
 
@@ -184,9 +184,8 @@ class _Problem:
             w = torch.as_tensor(world, dtype=torch.float32)
             seen = (w.abs().sum(-1) > 0).float() * (target[..., 2] > 0).float()  # observed and confident
             seen = _with_centres(seen[..., None])[..., 0]
-            a, b = (torch.tensor(i) for i in zip(*BONES_3D, strict=True))
             self.bones = bone_directions(w)
-            self.bone_weights = seen[..., a] * seen[..., b]  # [F, P, B]
+            self.bone_weights = seen[..., _BONE_FROM] * seen[..., _BONE_TO]  # [F, P, B]
 
     def keypoints(self, M: Tensor, joints: Tensor, rot: Tensor, transl: Tensor) -> Tensor:
         """Keypoints [..., F, P, 17, 3] for rotations [..., F, P, J, 3, 3] (shape terms per P)."""

@@ -42,3 +42,11 @@ def anny():
     from multiply.body.anny_body import AnnyBody
 
     return AnnyBody()
+
+
+@pytest.fixture(scope="session")
+def two_people(tmp_path_factory, anny) -> Path:
+    """Two rendered people waving, 4 frames at 256 px (``multiply synth``)."""
+    synthetic = pytest.importorskip("multiply.synthetic")
+    out = tmp_path_factory.mktemp("two_people")
+    return synthetic.synth(out, people=2, frames=4, size=256, seed=0, motion="wave", model=anny)

@@ -49,21 +49,14 @@ def test_split_by_bodies_gives_each_pixel_to_the_nearest_silhouette() -> None:
     np.testing.assert_array_equal(single[0], union)
 
 
-@pytest.fixture(scope="module")
-def two_people(tmp_path_factory, anny) -> Path:
-    synthetic = pytest.importorskip("multiply.synthetic")
-    out = tmp_path_factory.mktemp("prior_people")
-    return synthetic.synth(out, people=2, frames=2, size=256, seed=0, motion="wave", model=anny)
-
-
 def test_prior_from_ground_truth_bodies_covers_each_person(two_people: Path, blazepose) -> None:
     from multiply.synthetic import load_ground_truth
     from multiply.video.decode import decode
 
-    frames = decode(two_people / "video.mp4").frames
+    frames = decode(two_people / "video.mp4").frames[:2]  # the shared scene's first two frames
     gt = load_ground_truth(two_people)
-    ids = gt.main.masks()  # [F, H, W] 0 background, p + 1 person p
-    kp = gt.keypoints.coco2d  # [F, P, 17, 2]
+    ids = gt.main.masks()[:2]  # [F, H, W] 0 background, p + 1 person p
+    kp = gt.keypoints.coco2d[:2]  # [F, P, 17, 2]
     sil = np.stack([ids == p + 1 for p in range(2)], axis=1)
     prior = mask_prior_from_bodies(frames, kp, sil, blazepose)
     assert prior.shape == (2, 2, 256, 256) and prior.dtype == np.float32

@@ -11,13 +11,6 @@ import pytest
 from multiply.progress import MultiplyError
 
 
-@pytest.fixture(scope="module")
-def two_people(tmp_path_factory, anny) -> Path:
-    synthetic = pytest.importorskip("multiply.synthetic")
-    out = tmp_path_factory.mktemp("two_people")
-    return synthetic.synth(out, people=2, frames=4, size=256, seed=0, motion="wave", model=anny)
-
-
 def test_two_rendered_people_are_found(two_people: Path, blazepose) -> None:
     from multiply.perception import perceive
     from multiply.synthetic import load_ground_truth
