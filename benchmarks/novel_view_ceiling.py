@@ -8,6 +8,10 @@ The engine issue asks for novel-view PSNR >= 20 dB. This scores, with the same p
   barycentric share and by how squarely the surface faces the camera); vertices never seen
   keep a neutral grey. This is the best a method can do that does not invent what the input
   camera never saw.
+* ``gt clothed, unseen filled``: the same, with each never-seen vertex given the colour of the
+  nearest seen vertices along the mesh (a diffusion over mesh edges) -- the kind of smooth
+  extrapolation a colour field does on its own. It tells whether the floor is reachable by
+  extrapolating, rather than by inventing detail.
 * ``gt naked bodies``: the ground-truth Anny bodies, grey (the geometry floor of a body model).
 * optionally ``--recon DIR``: a reconstruction, scored as is, with its silhouette / colour split.
 
@@ -36,8 +40,8 @@ from multiply.video.decode import decode
 GREY = 128
 
 
-def observed_colours(vertices: list[torch.Tensor], faces: list[torch.Tensor], frames: np.ndarray, cams, frame_ids) -> list[np.ndarray]:
-    """Per person [V, 3] uint8 mean observed colour (GREY where never seen).
+def observed_colours(vertices: list[torch.Tensor], faces: list[torch.Tensor], frames: np.ndarray, cams, frame_ids) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per person ([V, 3] uint8 mean observed colour, GREY where never seen; [V] bool seen).
 
     ``vertices[p]`` [T, V, 3] world, ``frames`` [T, H, W, 3] uint8 the decoded input.
     """
@@ -62,11 +66,34 @@ def observed_colours(vertices: list[torch.Tensor], faces: list[torch.Tensor], fr
     out = []
     for a, w in zip(acc, wsum, strict=True):
         c = torch.where(w[:, None] > 1e-6, a / w.clamp_min(1e-12)[:, None], torch.full_like(a, GREY / 255.0))
-        out.append((c.clamp(0, 1).numpy() * 255 + 0.5).astype(np.uint8))
+        out.append(((c.clamp(0, 1).numpy() * 255 + 0.5).astype(np.uint8), (w > 1e-6).numpy()))
     return out
 
 
-def write_gt_clothed(scene: Path, out: Path) -> Path:
+def fill_unseen(colours: np.ndarray, seen: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Give never-seen vertices the mean colour of their seen mesh neighbours, ring by ring."""
+    c = colours.astype(np.float64)
+    known = seen.copy()
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    edges = np.concatenate([edges, edges[:, ::-1]])
+    for _ in range(10_000):
+        if known.all():
+            break
+        src_known = known[edges[:, 0]] & ~known[edges[:, 1]]
+        e = edges[src_known]
+        if len(e) == 0:
+            break
+        acc = np.zeros_like(c)
+        cnt = np.zeros(len(c))
+        np.add.at(acc, e[:, 1], c[e[:, 0]])
+        np.add.at(cnt, e[:, 1], 1)
+        new = cnt > 0
+        c[new] = acc[new] / cnt[new, None]
+        known |= new
+    return (c + 0.5).clip(0, 255).astype(np.uint8)
+
+
+def write_gt_clothed(scene: Path, out: Path, fill: bool = False) -> Path:
     """Ground-truth clothed meshes in the reconstruction layout, coloured from the input video."""
     gt = scene / "gt"
     write_initial_bodies(gt, out, noise=0.0)  # poses.npz, masks, report in the right layout
@@ -77,7 +104,9 @@ def write_gt_clothed(scene: Path, out: Path) -> Path:
     verts = [torch.from_numpy(m["posed"][decoded.indices]).float() for m in meshes]
     faces = [torch.from_numpy(m["faces"].astype(np.int64)) for m in meshes]
     colours = observed_colours(verts, faces, decoded.frames, cams, decoded.indices)
-    for pid, m, c in zip(ids, meshes, colours, strict=True):
+    for pid, m, (c, seen) in zip(ids, meshes, colours, strict=True):
+        if fill:
+            c = fill_unseen(c, seen, m["faces"].astype(np.int64))
         np.savez_compressed(out / "people" / pid / "posed.npz", faces=m["faces"], vertices=m["posed"], colors=c,
                             frame_ids=np.arange(len(m["posed"])))
     return out
@@ -113,6 +142,7 @@ def main() -> None:
     gt = args.scene / "gt"
     with tempfile.TemporaryDirectory() as tmp:
         rows = {"gt clothed, colours from video": write_gt_clothed(args.scene, Path(tmp) / "clothed"),
+                "gt clothed, unseen filled": write_gt_clothed(args.scene, Path(tmp) / "filled", fill=True),
                 "gt naked bodies, grey": write_initial_bodies(gt, Path(tmp) / "naked", noise=0.0)}
         rows.update({str(r): r for r in args.recon})
         print(f"{'row':45s} {'psnr':>6s} {'pooled':>7s} {'colour share':>13s} {'if colours perfect':>19s} {'if silhouettes perfect':>23s}")

@@ -92,11 +92,21 @@ def _row(case: Case, method: str, metrics: dict, extra: dict) -> dict:
             "aligned": metrics.get("aligned"), "per_person": metrics.get("per_person"), "notes": metrics.get("notes"), **extra}
 
 
-def run_suite(name: str, work: Path, results: Path) -> list[dict]:
-    """Run a suite, merging its rows into ``results`` (rows of the same scene+method are replaced)."""
+def run_suite(name: str, work: Path, results: Path, threads: int | None = 2) -> list[dict]:
+    """Run a suite, merging its rows into ``results`` (rows of the same scene+method are replaced).
+
+    ``threads`` pins torch's CPU thread count for every case (None: leave it): the body fit and
+    the optimiser are deterministic for a seed only at a fixed thread count (on the 2-person hug
+    MPJPE read 19.4 mm with 2 threads and 24.2 mm with 1), so rows record the count they ran with.
+    """
+    import torch
+
+    if threads is not None:
+        torch.set_num_threads(threads)
     rows = json.loads(results.read_text()) if results.is_file() else []
     for case in SUITES[name]:
         for row in run_case(case, work):
+            row["threads"] = torch.get_num_threads()
             rows = [r for r in rows if (r["scene"], r["method"]) != (row["scene"], row["method"])] + [row]
             results.parent.mkdir(parents=True, exist_ok=True)
             results.write_text(json.dumps(rows, indent=1, default=str))

@@ -106,7 +106,7 @@ def _bench(args: argparse.Namespace) -> int:
 
     results = Path(args.results)
     if not args.table_only:
-        run_suite(args.suite, Path(args.work), results)
+        run_suite(args.suite, Path(args.work), results, threads=args.threads)
     rows = json.loads(results.read_text())
     Path(args.table).write_text(render_table(rows))
     print(f"wrote {args.table} from {results} ({len(rows)} rows)")
@@ -188,6 +188,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--results", default="benchmarks/results.json")
     b.add_argument("--table", default="docs/benchmarks.md")
     b.add_argument("--table-only", action="store_true", help="only re-render the table from the results")
+    b.add_argument("--threads", type=int, default=2,
+                   help="torch CPU threads for every case (default 2): results depend on it, so rows record it")
     b.set_defaults(func=_bench)
 
     v = sub.add_parser("serve", help="start the HTTP API and one local worker")
