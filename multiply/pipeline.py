@@ -8,6 +8,7 @@ is polled every step, and a checkpoint under ``out_dir`` makes a second call wit
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import os
@@ -199,15 +200,8 @@ def _optimise_and_export(data, person_ids, preset, opts, device, out_dir, report
     trainer_cfg = preset.trainer
     if not opts.keypoints:
         trainer_cfg = dataclasses.replace(trainer_cfg, weights=dataclasses.replace(trainer_cfg.weights, keypoints=0.0))
-    if opts.alternation or opts.contact:
-        from multiply.training.schedule import multiply_schedule
-
-        contact = min(preset.contact_steps, max(1, trainer_cfg.steps // 20)) if opts.contact and data.persons > 1 else 0
-        schedule = multiply_schedule(trainer_cfg.steps, contact)
-        if not opts.alternation:
-            for stage in schedule.stages:
-                stage.alternate = False
-        trainer_cfg = dataclasses.replace(trainer_cfg, schedule=schedule)
+    schedule = training_schedule(preset, opts, data.persons, fitted=fit_summary is not None)
+    trainer_cfg = dataclasses.replace(trainer_cfg, schedule=schedule)
     trainer = Trainer(scene, data, trainer_cfg, checkpoint)
     if initial is not None:
         trainer.refreshes.append(initial)
@@ -256,6 +250,27 @@ def _optimise_and_export(data, person_ids, preset, opts, device, out_dir, report
 
     write_report(out_dir, data.images.numpy(), data.frame_ids, people)
     return Reconstruction(out_dir, summary, rep)
+
+
+def training_schedule(preset, opts: ReconstructOptions, persons: int, fitted: bool):
+    """The stages of one run: the full method's schedule unless both schemes are off.
+
+    With ``fitted`` (the body fit ran, or was restored on a resume) and
+    ``preset.keep_fitted_shape``, no stage updates the body shape: the fit, which sees every
+    frame at once, sets it, and the rendering stages only drift it (see ``Preset``).
+    """
+    from multiply.training.schedule import default_schedule, multiply_schedule
+
+    steps = preset.trainer.steps
+    if opts.alternation or opts.contact:
+        contact = min(preset.contact_steps, max(1, steps // 20)) if opts.contact and persons > 1 else 0
+        schedule = multiply_schedule(steps, contact)
+    else:
+        schedule = copy.deepcopy(preset.trainer.schedule) or default_schedule(steps)
+    for stage in schedule.stages:
+        stage.alternate = stage.alternate and opts.alternation
+        stage.shape = stage.shape and not (fitted and preset.keep_fitted_shape)
+    return schedule
 
 
 def _uses_segmenter(opts: ReconstructOptions) -> bool:

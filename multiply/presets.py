@@ -32,6 +32,11 @@ class Preset:
     # masks from the initial bodies are too poor to fit to (on the hug ablation the mask terms
     # took V-IoU to 0.48, keypoints only to 0.68); the fitted bodies then re-prompt the segmenter.
     fit_segmented: SilhouetteFitConfig = field(default_factory=lambda: SilhouetteFitConfig(w_inside=0.0, w_cover=0.0))
+    # After a body fit, the rendering stages leave the shape alone. Updating it through
+    # rendering drifted it (1-person walk: height phenotype 0.49 -> 0.52, truth 0.42; joints
+    # 45 mm higher; MPJPE 61 mm, 30 mm with the fitted shape kept; 2-person hug MPJPE 18.9 mm,
+    # V-IoU 0.712, level with updating it).
+    keep_fitted_shape: bool = True
 
 
 def get_preset(name: str) -> Preset:

@@ -50,3 +50,22 @@ def test_multiply_schedule_total(steps, contact):
     modes = [st.mode for st in s.stages]
     assert modes.count("contact") == (2 if contact else 0)
     assert s.stages[0].name == "warmup" and s.stages[-1].name == "joint"
+
+
+@pytest.mark.parametrize("alternation,contact", [(True, True), (False, True), (False, False)])
+def test_run_schedule_keeps_the_fitted_shape(alternation, contact):
+    """After a body fit no stage updates the shape; without one the method's stages still do."""
+    from multiply.pipeline import ReconstructOptions, training_schedule
+    from multiply.presets import get_preset
+
+    preset = get_preset("preview")
+    opts = ReconstructOptions(alternation=alternation, contact=contact)
+    fitted = training_schedule(preset, opts, persons=2, fitted=True)
+    unfitted = training_schedule(preset, opts, persons=2, fitted=False)
+    assert fitted.total_steps == unfitted.total_steps >= preset.trainer.steps
+    assert not any(s.shape for s in fitted.stages)
+    assert any(s.shape for s in unfitted.stages)
+    assert any(s.alternate for s in unfitted.stages) == alternation
+    assert [s.name for s in fitted.stages] == [s.name for s in unfitted.stages]
+    preset.keep_fitted_shape = False
+    assert any(s.shape for s in training_schedule(preset, opts, persons=2, fitted=True).stages)
