@@ -76,12 +76,9 @@ def fill_unseen(colours: np.ndarray, seen: np.ndarray, faces: np.ndarray) -> np.
     known = seen.copy()
     edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     edges = np.concatenate([edges, edges[:, ::-1]])
-    for _ in range(10_000):
-        if known.all():
-            break
-        src_known = known[edges[:, 0]] & ~known[edges[:, 1]]
-        e = edges[src_known]
-        if len(e) == 0:
+    while not known.all():
+        e = edges[known[edges[:, 0]] & ~known[edges[:, 1]]]  # seen -> unseen neighbour
+        if len(e) == 0:  # the rest is not connected to anything seen
             break
         acc = np.zeros_like(c)
         cnt = np.zeros(len(c))

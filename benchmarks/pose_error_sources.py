@@ -25,18 +25,17 @@ import torch
 
 from multiply.body import load_body_model
 from multiply.init_from import load_init
+from multiply.training.bodies import BodyParams
 from multiply.training.silhouette import SilhouetteFitConfig, fit_to_masks
 
 COCO_ARM = {"left_elbow": 7, "right_elbow": 8, "left_wrist": 9, "right_wrist": 10}
 
 
-def joints(body, shape, pose, translation) -> np.ndarray:
-    """[F, P, J, 3] posed joints of shape [P, S], pose [F, P, J, 3], translation [F, P, 3]."""
-    F, P = pose.shape[:2]
+def joints(body, init) -> np.ndarray:
+    """[F, P, J, 3] posed joints of a :class:`BodyInit` ([F, P, ...] batched)."""
+    F, P = init.pose.shape[:2]
     with torch.no_grad():
-        out = body.forward(torch.as_tensor(shape).float()[None].expand(F, -1, -1).reshape(F * P, -1),
-                           torch.as_tensor(pose).float().reshape(F * P, -1, 3), torch.as_tensor(translation).float().reshape(F * P, 3))
-    return out.joints.reshape(F, P, -1, 3).numpy()
+        return BodyParams(body, init).posed_all().joints.reshape(F, P, -1, 3).numpy()
 
 
 def parse_variant(text: str) -> dict:
@@ -57,27 +56,25 @@ def main() -> None:
     args = ap.parse_args()
     gt = args.scene / "gt"
     body = load_body_model("anny")
-    params = np.load(gt / "body_params.npz")
-    F = params["pose"].shape[0]
-    truth = joints(body, params["shape"], params["pose"], params["translation"])
+    keypoints = np.load(gt / "keypoints.npz")
+    truth = keypoints["joints3d"]  # [F, P, J, 3], what `multiply evaluate` scores against
+    F = truth.shape[0]
+    starts = {noise: load_init(gt, list(range(F)), (args.size, args.size), noise, 0) for noise in (1.0, 0.0)}
     variants = {"default": {}, "priors only (no data terms)": {"w_inside": 0.0, "w_cover": 0.0, "w_keypoints": 0.0}}
     variants.update({v: parse_variant(v) for v in args.variant})
     print(f"{'variant':40s} {'from noise 1':>13s} {'from truth':>11s}   (MPJPE mm after the fit; {F} frames)")
     for name, over in variants.items():
         cfg = dataclasses.replace(SilhouetteFitConfig(), **over)
-        row = []
-        for noise in (1.0, 0.0):
-            init = load_init(gt, list(range(F)), (args.size, args.size), noise, 0)
-            t0 = time.perf_counter()
-            fit = fit_to_masks(body, init.init, init.masks, init.cameras, cfg, None, init.keypoints).init
-            row.append((np.linalg.norm(joints(body, fit.shape, fit.pose, fit.translation) - truth, axis=-1).mean() * 1000,
-                        time.perf_counter() - t0))
-        print(f"{name[:40]:40s} {row[0][0]:13.1f} {row[1][0]:11.1f}   ({row[0][1] + row[1][1]:.0f} s)", flush=True)
+        errors, t0 = [], time.perf_counter()
+        for start in starts.values():
+            fit = fit_to_masks(body, start.init, start.masks, start.cameras, cfg, None, start.keypoints).init
+            errors.append(np.linalg.norm(joints(body, fit) - truth, axis=-1).mean() * 1000)
+        print(f"{name[:40]:40s} {errors[0]:13.1f} {errors[1]:11.1f}   ({time.perf_counter() - t0:.0f} s)", flush=True)
     if args.recon:
         poses = np.load(args.recon / "poses.npz")
         frames = poses["frame_ids"]
         err = np.linalg.norm(poses["joints"] - truth[frames], axis=-1) * 1000  # [F, P, J]
-        visible = np.load(gt / "keypoints.npz")["coco_visible"][frames].astype(bool)  # [F, P, 17]
+        visible = keypoints["coco_visible"][frames].astype(bool)  # [F, P, 17]
         names = list(body.joint_names)
         print(f"\n{args.recon}: MPJPE {err.mean():.1f} mm; arm joints by ground-truth visibility:")
         for joint, k in COCO_ARM.items():
