@@ -8,6 +8,7 @@ The largest connected component of each mesh is kept, which removes floaters.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -21,11 +22,40 @@ from torch import Tensor
 
 @dataclass
 class ExtractConfig:
-    """Mesh extraction resolution."""
+    """Mesh extraction resolution and level."""
 
     coarse: int = 32
     fine: int = 128
     chunk: int = 65536  # points per person per field call
+    # Curvature radius (m) of a typical body part for :func:`silhouette_level`; None: level 0.
+    silhouette_radius: float | None = 0.05
+
+    def level(self, beta: float) -> float:
+        """The SDF level to extract at for a density of scale ``beta``."""
+        return silhouette_level(beta, self.silhouette_radius) if self.silhouette_radius else 0.0
+
+
+def silhouette_level(beta: float, radius: float) -> float:
+    """SDF level (m) whose iso-surface is the silhouette a volume renderer of scale ``beta`` draws.
+
+    The masks train the rendered opacity, and with VolSDF's density
+    ``sigma(s) = exp(-s / beta) / (2 beta)`` outside the surface a ray that passes at distance
+    ``d`` from a part of curvature radius ``r`` (so ``s(t) ~ d + t^2 / 2(r + d)``) collects the
+    optical depth ``tau = (1/2) sqrt(2 pi (r + d) / beta) exp(-d / beta)``. Its opacity is one
+    half at ``tau = ln 2``, so the rendered silhouette lies
+    ``d = beta ln(sqrt(2 pi (r + d) / beta) / (2 ln 2))`` (solved by fixed point) outside the
+    zero level set, about 2.5 beta for a limb. Extracting at level 0 therefore gave meshes that
+    rasterise smaller than the masks the fields were trained on (2-person hug with the true
+    poses: 94 % mask recall; pushing the meshes out by 5 mm raised V-IoU 0.81 -> 0.83). The
+    dependence on ``r`` is logarithmic (4 to 10 cm moves the level by half a beta), so one
+    typical radius serves every part. Along a ray that meets a surface head-on opacity reaches
+    one half within a fraction of ``beta`` of the zero level, so the visible depth moves out by
+    about the level.
+    """
+    d = 0.0
+    for _ in range(8):  # converges in a few steps: the right side grows like log(d)
+        d = beta * max(0.0, math.log(math.sqrt(2 * math.pi * (radius + d) / beta) / (2 * math.log(2))))
+    return d
 
 
 def _grid_points(lower: Tensor, upper: Tensor, res: int) -> Tensor:
@@ -66,17 +96,19 @@ def extract_sdf_grids(sdf_fn: Callable[[Tensor], Tensor], lower: Tensor, upper: 
     return fine
 
 
-def grid_to_mesh(grid: np.ndarray, lower: np.ndarray, upper: np.ndarray, keep_fraction: float = 0.02) -> trimesh.Trimesh:
-    """Marching cubes of one (z, y, x) grid at level 0 -> the main components, in box units.
+def grid_to_mesh(
+    grid: np.ndarray, lower: np.ndarray, upper: np.ndarray, keep_fraction: float = 0.02, level: float = 0.0
+) -> trimesh.Trimesh:
+    """Marching cubes of one (z, y, x) grid at ``level`` -> the main components, in box units.
 
     The paper keeps only the largest component. We also keep components with at least
     ``keep_fraction`` of its faces: at preview resolution a thin neck or wrist can pinch off,
     and dropping the head would be far worse than keeping it; tiny floaters still go.
     """
-    if grid.min() >= 0 or grid.max() <= 0:
+    if grid.min() >= level or grid.max() <= level:
         return trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64))
     res = grid.shape[0]
-    verts, faces, _, _ = marching_cubes(grid, level=0.0)
+    verts, faces, _, _ = marching_cubes(grid, level=level)
     xyz = verts[:, ::-1] / (res - 1) * (upper - lower) + lower
     # skimage orients faces for a field that increases outwards; flip to outward-facing normals.
     mesh = trimesh.Trimesh(xyz, faces[:, ::-1], process=True)

@@ -40,7 +40,8 @@ def extract_people(scene: LayeredScene, cfg: ExtractConfig, person_ids: list[str
     """Marching cubes per person, colours from the colour field, posed by forward skinning."""
     f = scene.fields
     grids = extract_sdf_grids(f.sdf, f.box_lower, f.box_upper, cfg).cpu().numpy()
-    meshes = [grid_to_mesh(g, lo, hi) for g, lo, hi in zip(grids, f.box_lower.cpu().numpy(), f.box_upper.cpu().numpy(), strict=True)]
+    level = cfg.level(float(scene.density.beta))
+    meshes = [grid_to_mesh(g, lo, hi, level=level) for g, lo, hi in zip(grids, f.box_lower.cpu().numpy(), f.box_upper.cpu().numpy(), strict=True)]
     bodies = scene.bodies
     canon = bodies.canonical()
     F = bodies.frames

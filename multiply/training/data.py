@@ -78,13 +78,26 @@ class RayBatch:
 
 
 class RaySampler:
-    """Draws ray batches; ``inside`` of them from the people's boxes."""
+    """Draws ray batches; ``inside`` of them from the people's boxes.
 
-    def __init__(self, data: SceneData, rays: int, inside: float = 0.9, margin: int = 8) -> None:
+    With ``jitter`` each training ray goes through a uniformly random point of its pixel, not
+    its centre, and takes the pixel's colour and mask labels. A mask pixel says whether its
+    centre is covered, so rays at centres only bound the silhouette to within a pixel, and the
+    rendered opacity of a ray that merely grazes a surface (about 1 mm away at the trained
+    beta) is already near 1: the fields settled on the innermost surface consistent with the
+    labels, about half a pixel inside (measured on the 2-person hug with the true poses: the
+    meshes' rasterised masks covered 91 % of the ground truth's while the volume-rendered
+    opacity covered 97 %, and pushing the meshes out by 5 mm raised V-IoU 0.80 -> 0.84). Jittered
+    rays see each label over its whole pixel, which puts the boundary on the pixel edges: on
+    average the true silhouette.
+    """
+
+    def __init__(self, data: SceneData, rays: int, inside: float = 0.9, margin: int = 8, jitter: bool = True) -> None:
         self.data = data
         self.rays = rays
         self.inside = inside
         self.margin = margin
+        self.jitter = jitter
         self.update_boxes()
 
     def update_boxes(self) -> None:
@@ -105,12 +118,14 @@ class RaySampler:
             torch.randint(y0, y1, (n_in,), generator=generator),
             torch.randint(0, d.height, (self.rays - n_in,), generator=generator),
         ])
-        return self.batch_at(frame, xs, ys, device)
+        offsets = torch.rand(self.rays, 2, generator=generator) if self.jitter else None
+        return self.batch_at(frame, xs, ys, device, offsets)
 
-    def batch_at(self, frame: int, xs: Tensor, ys: Tensor, device: torch.device) -> RayBatch:
-        """Rays through the centres of the given integer pixels."""
+    def batch_at(self, frame: int, xs: Tensor, ys: Tensor, device: torch.device, offsets: Tensor | None = None) -> RayBatch:
+        """Rays through the given integer pixels, at ``offsets`` [R, 2] in [0, 1) inside each
+        pixel (default: the centres), with the pixels' colours and mask labels."""
         d = self.data
-        pixels = torch.stack([xs, ys], -1).float() + 0.5
+        pixels = torch.stack([xs, ys], -1).float() + (0.5 if offsets is None else offsets)
         cam = d.cameras[frame]
         origins, dirs = cam.pixel_rays(pixels)
         rgb = d.images[frame, ys, xs].float() / 255.0

@@ -49,9 +49,10 @@ class Refresh:
 
 
 def frame_meshes(
-    bodies: BodyParams, fields: PersonFields | None, source: str, cfg: ExtractConfig
+    bodies: BodyParams, fields: PersonFields | None, source: str, cfg: ExtractConfig, level: float = 0.0
 ) -> list[list[tuple[torch.Tensor, torch.Tensor]]]:
-    """Per frame, per person (vertices, faces) of the posed body or posed learned meshes."""
+    """Per frame, per person (vertices, faces) of the posed body or posed learned meshes (the
+    learned ones extracted at SDF ``level``, see :meth:`ExtractConfig.level`)."""
     with torch.no_grad():
         posed = bodies.posed_all()
     F, P = bodies.frames, bodies.persons
@@ -66,7 +67,7 @@ def frame_meshes(
         transforms = bodies.canonical_to_posed_all(posed)
         out: list[list] = [[None] * P for _ in range(F)]
         for p in range(P):
-            mesh = grid_to_mesh(grids[p], f_.box_lower[p].cpu().numpy(), f_.box_upper[p].cpu().numpy())
+            mesh = grid_to_mesh(grids[p], f_.box_lower[p].cpu().numpy(), f_.box_upper[p].cpu().numpy(), level=level)
             if len(mesh.faces) == 0:  # nothing learned yet: fall back to the body
                 for f in range(F):
                     out[f][p] = (verts[f, p].cpu(), faces.cpu())
@@ -114,18 +115,19 @@ def _prompts_for_frame(mesh_masks: np.ndarray, keypoints: np.ndarray, prior: np.
 
 def refresh_masks(scene: LayeredScene, data: SceneData, segmenter, source: str, cfg: PromptingConfig, step: int) -> Refresh:
     """Re-segment every frame from the scene's current meshes; updates ``data.masks`` in place."""
-    return segment_from_bodies(scene.bodies, scene.fields, data, segmenter, source, cfg, step)
+    level = cfg.extract.level(float(scene.density.beta))
+    return segment_from_bodies(scene.bodies, scene.fields, data, segmenter, source, cfg, step, level)
 
 
 def segment_from_bodies(
     bodies: BodyParams, fields: PersonFields | None, data: SceneData, segmenter, source: str,
-    cfg: PromptingConfig, step: int,
+    cfg: PromptingConfig, step: int, level: float = 0.0,
 ) -> Refresh:
     """:func:`refresh_masks` from bodies (and learned ``fields`` when ``source`` is "learned").
 
     Without fields this needs no scene: the initial masks are made before the scene is built.
     """
-    meshes = frame_meshes(bodies, fields, source, cfg.extract)
+    meshes = frame_meshes(bodies, fields, source, cfg.extract, level)
     with torch.no_grad():
         keypoints = bodies.posed_all().keypoints.reshape(data.frames, data.persons, -1, 3).cpu()
     conf = []
