@@ -55,7 +55,7 @@ def _reconstruct(args: argparse.Namespace) -> int:
         device=args.device, seed=args.seed, posed_meshes=args.posed_meshes,
         init_from=args.init_from, init_noise=args.init_noise, init_masks=args.init_masks, steps=args.steps,
         prompting=not args.no_prompting, alternation=not args.no_alternation, contact=not args.no_contact,
-        body_fit=not args.no_body_fit,
+        body_fit=not args.no_body_fit, refine_bodies=not args.fixed_bodies,
         checkpoint_every=args.checkpoint_every,
     )
     bar = _Bar() if not args.quiet else None
@@ -157,6 +157,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-alternation", action="store_true", help="disable confidence-guided alternation")
     r.add_argument("--no-contact", action="store_true", help="disable depth-order/interpenetration stages")
     r.add_argument("--no-body-fit", action="store_true", help="skip fitting the initial bodies to the masks")
+    r.add_argument("--fixed-bodies", action="store_true",
+                   help="never move the initial bodies (with --no-body-fit: poses you trust, e.g. motion capture)")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--steps", type=int, default=None, help="override the preset's optimisation steps")
     r.add_argument("--posed-meshes", action="store_true", help="also write people/<id>/posed/<frame>.glb")

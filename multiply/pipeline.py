@@ -50,6 +50,7 @@ class ReconstructOptions:
     contact: bool = True  # depth-order and interpenetration refinement stages (paper 3.5)
     keypoints: bool = False  # keypoint term in the rendering stages too (the body fit always uses detections)
     body_fit: bool = True  # fit the initial bodies to the masks before training (multiply.training.silhouette)
+    refine_bodies: bool = True  # False: no stage moves the bodies (poses you trust, e.g. motion capture)
 
 
 @dataclass
@@ -257,7 +258,9 @@ def training_schedule(preset, opts: ReconstructOptions, persons: int, fitted: bo
 
     With ``fitted`` (the body fit ran, or was restored on a resume) and
     ``preset.keep_fitted_shape``, no stage updates the body shape: the fit, which sees every
-    frame at once, sets it, and the rendering stages only drift it (see ``Preset``).
+    frame at once, sets it, and the rendering stages only drift it (see ``Preset``). Without
+    ``opts.refine_bodies`` no stage moves the bodies at all, and the inter-person stages, which
+    only move bodies, are left out.
     """
     from multiply.training.schedule import default_schedule, multiply_schedule
 
@@ -269,7 +272,10 @@ def training_schedule(preset, opts: ReconstructOptions, persons: int, fitted: bo
         schedule = copy.deepcopy(preset.trainer.schedule) or default_schedule(steps)
     for stage in schedule.stages:
         stage.alternate = stage.alternate and opts.alternation
-        stage.shape = stage.shape and not (fitted and preset.keep_fitted_shape)
+        stage.shape = stage.shape and not (fitted and preset.keep_fitted_shape) and opts.refine_bodies
+        stage.poses = stage.poses and opts.refine_bodies
+    if not opts.refine_bodies:
+        schedule.stages = [s for s in schedule.stages if s.mode != "contact"]
     return schedule
 
 

@@ -69,3 +69,17 @@ def test_run_schedule_keeps_the_fitted_shape(alternation, contact):
     assert [s.name for s in fitted.stages] == [s.name for s in unfitted.stages]
     preset.keep_fitted_shape = False
     assert any(s.shape for s in training_schedule(preset, opts, persons=2, fitted=True).stages)
+
+
+def test_fixed_bodies_schedule_trains_fields_only():
+    """``refine_bodies=False``: no stage moves poses or shape, the body-only stages are gone."""
+    from multiply.pipeline import ReconstructOptions, training_schedule
+    from multiply.presets import get_preset
+
+    preset = get_preset("preview")
+    moving = training_schedule(preset, ReconstructOptions(), persons=2, fitted=False)
+    fixed = training_schedule(preset, ReconstructOptions(refine_bodies=False), persons=2, fitted=False)
+    assert any(s.mode == "contact" for s in moving.stages)
+    assert not any(s.poses or s.shape for s in fixed.stages)
+    assert all(s.fields and s.mode == "render" for s in fixed.stages)
+    assert fixed.total_steps == preset.trainer.steps
