@@ -115,7 +115,7 @@ def _prompts_for_frame(mesh_masks: np.ndarray, keypoints: np.ndarray, prior: np.
 
 def refresh_masks(scene: LayeredScene, data: SceneData, segmenter, source: str, cfg: PromptingConfig, step: int) -> Refresh:
     """Re-segment every frame from the scene's current meshes; updates ``data.masks`` in place."""
-    level = cfg.extract.level(float(scene.density.beta))
+    level = cfg.extract.level(float(scene.density.beta.detach()))
     return segment_from_bodies(scene.bodies, scene.fields, data, segmenter, source, cfg, step, level)
 
 
