@@ -22,17 +22,11 @@ from torch import Tensor
 
 @dataclass
 class ExtractConfig:
-    """Mesh extraction resolution and level."""
+    """Mesh extraction resolution."""
 
     coarse: int = 32
     fine: int = 128
     chunk: int = 65536  # points per person per field call
-    # Curvature radius (m) of a typical body part for :func:`silhouette_level`; None: level 0.
-    silhouette_radius: float | None = 0.05
-
-    def level(self, beta: float) -> float:
-        """The SDF level to extract at for a density of scale ``beta``."""
-        return silhouette_level(beta, self.silhouette_radius) if self.silhouette_radius else 0.0
 
 
 def silhouette_level(beta: float, radius: float) -> float:

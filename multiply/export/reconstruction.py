@@ -40,7 +40,7 @@ def extract_people(scene: LayeredScene, cfg: ExtractConfig, person_ids: list[str
     """Marching cubes per person, colours from the colour field, posed by forward skinning."""
     f = scene.fields
     grids = extract_sdf_grids(f.sdf, f.box_lower, f.box_upper, cfg).cpu().numpy()
-    level = cfg.level(float(scene.density.beta.detach()))
+    level = scene.surface_level()
     meshes = [grid_to_mesh(g, lo, hi, level=level) for g, lo, hi in zip(grids, f.box_lower.cpu().numpy(), f.box_upper.cpu().numpy(), strict=True)]
     bodies = scene.bodies
     canon = bodies.canonical()

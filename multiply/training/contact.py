@@ -4,7 +4,7 @@ Run as dedicated stages (``Stage(mode="contact")``), as the official schedule do
 points of training: each step takes one frame, rasterises the posed bodies (differentiable
 depth), and penalises depth-order violations against the current segmentation and vertices of
 one person inside another (evaluated with the other person's learned SDF in its canonical
-space). Only body parameters are updated.
+space, against the level its surface is drawn and exported at). Only body parameters are updated.
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ def contact_terms(scene: LayeredScene, data: SceneData, frame: int, generator: t
     sam = data.masks[frame].to(body.vertices.device)
     zero = body.vertices.new_zeros(())
     order, pen = zero, zero
+    level = scene.surface_level()  # the other person's surface as rendered and exported
     for p in range(P):
         for q in range(P):
             if p == q:
@@ -46,7 +47,7 @@ def contact_terms(scene: LayeredScene, data: SceneData, frame: int, generator: t
             pts = torch.zeros(P, vertices, 3, device=x_c.device, dtype=x_c.dtype)
             pts = pts.index_copy(0, torch.tensor([q], device=x_c.device), x_c[None])
             sdf = scene.fields.sdf(pts)[q]
-            pen = pen + interpenetration(torch.where(ok, sdf, torch.ones_like(sdf)))
+            pen = pen + interpenetration(torch.where(ok, sdf - level, torch.ones_like(sdf)))
     b = scene.bodies
     return {
         "depth_order": order,

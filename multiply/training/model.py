@@ -51,6 +51,9 @@ class SceneConfig:
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
     beta_init: float = 0.1
     beta_min: float = 1e-3
+    # Curvature radius (m) of a typical body part for the surface level (see
+    # LayeredScene.surface_level); None: the zero level set.
+    silhouette_radius: float | None = 0.05
 
 
 @dataclass
@@ -84,6 +87,15 @@ class LayeredScene(nn.Module):
         self.density = LaplaceDensity(config.beta_init, config.beta_min)
         self.register_buffer("scene_centre", scene_centre.float())
         self.nearest = NearestCache(NearestGridConfig(padding=config.deformer.cutoff + 0.02))
+
+    def surface_level(self) -> float:
+        """The SDF level of the surface this scene renders: where a grazing ray is half opaque
+        (:func:`multiply.export.marching.silhouette_level` at the current beta). Meshes are
+        extracted, and people kept apart, at this level rather than at 0."""
+        from multiply.export.marching import silhouette_level
+
+        r = self.config.silhouette_radius
+        return silhouette_level(float(self.density.beta.detach()), r) if r else 0.0
 
     def frame_state(self, frame: int) -> FrameState:
         body = self.bodies.posed(frame)

@@ -52,7 +52,7 @@ def frame_meshes(
     bodies: BodyParams, fields: PersonFields | None, source: str, cfg: ExtractConfig, level: float = 0.0
 ) -> list[list[tuple[torch.Tensor, torch.Tensor]]]:
     """Per frame, per person (vertices, faces) of the posed body or posed learned meshes (the
-    learned ones extracted at SDF ``level``, see :meth:`ExtractConfig.level`)."""
+    learned ones extracted at SDF ``level``, see :meth:`LayeredScene.surface_level`)."""
     with torch.no_grad():
         posed = bodies.posed_all()
     F, P = bodies.frames, bodies.persons
@@ -115,8 +115,7 @@ def _prompts_for_frame(mesh_masks: np.ndarray, keypoints: np.ndarray, prior: np.
 
 def refresh_masks(scene: LayeredScene, data: SceneData, segmenter, source: str, cfg: PromptingConfig, step: int) -> Refresh:
     """Re-segment every frame from the scene's current meshes; updates ``data.masks`` in place."""
-    level = cfg.extract.level(float(scene.density.beta.detach()))
-    return segment_from_bodies(scene.bodies, scene.fields, data, segmenter, source, cfg, step, level)
+    return segment_from_bodies(scene.bodies, scene.fields, data, segmenter, source, cfg, step, scene.surface_level())
 
 
 def segment_from_bodies(

@@ -80,7 +80,6 @@ def test_extraction_level_moves_the_surface_out():
     mesh = grid_to_mesh(_sphere_grid(64), LOWER, UPPER, level=0.02)
     r = np.linalg.norm(np.asarray(mesh.vertices) - CENTRE, axis=1)
     assert r.mean() == pytest.approx(RADIUS + 0.02, abs=1e-3)
-    assert ExtractConfig(silhouette_radius=None).level(0.002) == 0.0
 
 
 @pytest.mark.parametrize("beta", [0.001, 0.002, 0.005])

@@ -166,3 +166,19 @@ def test_scene_data_validation(data):
     with pytest.raises(MultiplyError) as err:
         SceneData(data.images, data.masks[:, :0], data.cameras, nobody, [0, 1])
     assert err.value.code == "no_people_found"
+
+
+def test_surface_level_follows_beta(data, body):
+    """Meshes are extracted (and people kept apart) where the renderer draws the silhouette."""
+    import dataclasses
+
+    from multiply.export.marching import silhouette_level
+
+    scene = _scene(data, body)
+    beta = float(scene.density.beta.detach())
+    assert scene.surface_level() == pytest.approx(silhouette_level(beta, SCENE.silhouette_radius))
+    with torch.no_grad():
+        scene.density.raw.fill_(0.002 - scene.density.beta_min)  # a sharper density: a thinner shell
+    assert 0.0 < scene.surface_level() < silhouette_level(beta, SCENE.silhouette_radius)
+    flat = build_scene(data, body, dataclasses.replace(SCENE, silhouette_radius=None), torch.device("cpu"), sdf_resolution=24)
+    assert flat.surface_level() == 0.0
