@@ -10,7 +10,7 @@ start. With ``--recon`` it also splits a reconstruction's joint error into visib
 occluded wrists/elbows (COCO visibility of the ground truth).
 
     python benchmarks/pose_error_sources.py --scene /work/bench/2p_hug_static_32f_256px \\
-        [--variant w_temporal=30] [--recon OUT]
+        [--variant w_temporal=30] [--variants-only] [--recon OUT]
 """
 
 from __future__ import annotations
@@ -53,6 +53,7 @@ def main() -> None:
     ap.add_argument("--variant", action="append", default=[], help="fit overrides, e.g. w_temporal=30,w_keypoints=0")
     ap.add_argument("--recon", type=Path, help="a reconstruction of the scene to split by visibility")
     ap.add_argument("--size", type=int, default=256, help="image side the fit runs at (the preview's)")
+    ap.add_argument("--variants-only", action="store_true", help="skip the default and priors-only rows (~100 s each)")
     args = ap.parse_args()
     gt = args.scene / "gt"
     body = load_body_model("anny")
@@ -60,7 +61,7 @@ def main() -> None:
     truth = keypoints["joints3d"]  # [F, P, J, 3], what `multiply evaluate` scores against
     F = truth.shape[0]
     starts = {noise: load_init(gt, list(range(F)), (args.size, args.size), noise, 0) for noise in (1.0, 0.0)}
-    variants = {"default": {}, "priors only (no data terms)": {"w_inside": 0.0, "w_cover": 0.0, "w_keypoints": 0.0}}
+    variants = {} if args.variants_only else {"default": {}, "priors only (no data terms)": {"w_inside": 0.0, "w_cover": 0.0, "w_keypoints": 0.0}}
     variants.update({v: parse_variant(v) for v in args.variant})
     print(f"{'variant':40s} {'from noise 1':>13s} {'from truth':>11s}   (MPJPE mm after the fit; {F} frames)")
     for name, over in variants.items():
