@@ -17,7 +17,7 @@ from multiply.body.base import BodyOutput, canonical_to_posed
 from multiply.deformation.nearest import NearestCache, NearestGridConfig
 from multiply.deformation.skinning import DeformerConfig, InverseSkinning
 from multiply.fields.background import BackgroundConfig, BackgroundField
-from multiply.fields.density import LaplaceDensity
+from multiply.fields.density import LaplaceDensity, silhouette_level
 from multiply.fields.person import PersonFieldConfig, PersonFields
 from multiply.rendering.volume import (
     RenderOutput,
@@ -90,10 +90,8 @@ class LayeredScene(nn.Module):
 
     def surface_level(self) -> float:
         """The SDF level of the surface this scene renders: where a grazing ray is half opaque
-        (:func:`multiply.export.marching.silhouette_level` at the current beta). Meshes are
+        (:func:`multiply.fields.density.silhouette_level` at the current beta). Meshes are
         extracted, and people kept apart, at this level rather than at 0."""
-        from multiply.export.marching import silhouette_level
-
         r = self.config.silhouette_radius
         return silhouette_level(float(self.density.beta.detach()), r) if r else 0.0
 

@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from multiply.export.marching import ExtractConfig, _grid_points, extract_sdf_grids, grid_to_mesh, silhouette_level
-from multiply.fields.density import LaplaceDensity
+from multiply.export.marching import ExtractConfig, _grid_points, extract_sdf_grids, grid_to_mesh
 
 # A non-cubic box with the sphere off-centre, so any axis mix-up moves or squashes the mesh.
 LOWER = np.array([-0.5, -0.4, -0.6])
@@ -75,31 +74,7 @@ def test_extract_sdf_grids_matches_dense_near_the_surface():
         np.testing.assert_allclose(r, radii[p].item(), atol=5e-3)
 
 
-
 def test_extraction_level_moves_the_surface_out():
     mesh = grid_to_mesh(_sphere_grid(64), LOWER, UPPER, level=0.02)
     r = np.linalg.norm(np.asarray(mesh.vertices) - CENTRE, axis=1)
     assert r.mean() == pytest.approx(RADIUS + 0.02, abs=1e-3)
-
-
-@pytest.mark.parametrize("beta", [0.001, 0.002, 0.005])
-@pytest.mark.parametrize("radius", [0.04, 0.1])
-def test_silhouette_level_is_where_a_grazing_ray_is_half_opaque(beta, radius):
-    """Oracle: the opacity of a ray passing a cylinder of ``radius`` at distance d, by dense
-    quadrature of the real Laplace density; silhouette_level with the true radius must land
-    within 0.05 beta of the d where it is one half, with the typical 5 cm within half a beta."""
-    density = LaplaceDensity(beta_init=beta, beta_min=1e-5)
-    t = torch.linspace(-0.3, 0.3, 200_001, dtype=torch.float64)
-
-    @torch.no_grad()
-    def opacity(d: float) -> float:
-        sdf = torch.sqrt((radius + d) ** 2 + t**2) - radius
-        tau = (density(sdf.float()).double() * (t[1] - t[0])).sum()
-        return float(1 - torch.exp(-tau))
-
-    lo, hi = 0.0, 20 * beta  # opacity falls with d: bisect for one half
-    for _ in range(50):
-        mid = (lo + hi) / 2
-        lo, hi = (mid, hi) if opacity(mid) > 0.5 else (lo, mid)
-    assert silhouette_level(beta, radius) == pytest.approx(lo, abs=0.05 * beta)
-    assert silhouette_level(beta, 0.05) == pytest.approx(lo, abs=0.5 * beta)  # log(r): 4-10 cm is half a beta

@@ -10,7 +10,7 @@ import torch.nn.functional as F
 
 from multiply.body.sdf import GridSDF
 from multiply.fields.background import BackgroundConfig, BackgroundField
-from multiply.fields.density import LaplaceDensity
+from multiply.fields.density import LaplaceDensity, silhouette_level
 from multiply.fields.encoding import BatchedMLP, Fourier, TriPlane
 from multiply.fields.person import PersonFieldConfig, PersonFields
 
@@ -187,3 +187,26 @@ def test_background_output_and_static_camera():
         bg.latent[1] = 3.0
     assert not torch.allclose(bg(origins, dirs, torch.ones(R, dtype=torch.long)), a)
     torch.testing.assert_close(bg(origins, dirs, torch.zeros(R, dtype=torch.long)), a)
+
+
+@pytest.mark.parametrize("beta", [0.001, 0.002, 0.005])
+@pytest.mark.parametrize("radius", [0.04, 0.1])
+def test_silhouette_level_is_where_a_grazing_ray_is_half_opaque(beta, radius):
+    """Oracle: the opacity of a ray passing a cylinder of ``radius`` at distance d, by dense
+    quadrature of the real Laplace density; silhouette_level with the true radius must land
+    within 0.05 beta of the d where it is one half, with the typical 5 cm within half a beta."""
+    density = LaplaceDensity(beta_init=beta, beta_min=1e-5)
+    t = torch.linspace(-0.3, 0.3, 200_001, dtype=torch.float64)
+
+    @torch.no_grad()
+    def opacity(d: float) -> float:
+        sdf = torch.sqrt((radius + d) ** 2 + t**2) - radius
+        tau = (density(sdf.float()).double() * (t[1] - t[0])).sum()
+        return float(1 - torch.exp(-tau))
+
+    lo, hi = 0.0, 20 * beta  # opacity falls with d: bisect for one half
+    for _ in range(50):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if opacity(mid) > 0.5 else (lo, mid)
+    assert silhouette_level(beta, radius) == pytest.approx(lo, abs=0.05 * beta)
+    assert silhouette_level(beta, 0.05) == pytest.approx(lo, abs=0.5 * beta)  # log(r): 4-10 cm is half a beta

@@ -172,7 +172,7 @@ def test_surface_level_follows_beta(data, body):
     """Meshes are extracted (and people kept apart) where the renderer draws the silhouette."""
     import dataclasses
 
-    from multiply.export.marching import silhouette_level
+    from multiply.fields.density import silhouette_level
 
     scene = _scene(data, body)
     beta = float(scene.density.beta.detach())
