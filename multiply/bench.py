@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 ENGINE_ONLY = {"prompting": False, "alternation": False, "contact": False}
@@ -29,7 +29,8 @@ class Case:
     size: int = 256
     camera: str = "static"
     preset: str = "preview"
-    seed: int = 0
+    seed: int = 0  # synthetic scene
+    run_seed: int = 0  # initial-body noise, mask segmentation and training (the same for every row of a seed)
 
 
 def _scene(people: int, motion: str, camera: str = "static", frames: int = 32, size: int = 256) -> str:
@@ -50,7 +51,11 @@ SUITES: dict[str, list[Case]] = {
              {"prompting": True, "alternation": True, "contact": True, "init_masks": "bodies"}),
     ],
 }
-SUITES["all"] = SUITES["engine"] + SUITES["ablation"]
+# The ablation again with other run seeds (same scene, new initial-body noise and training
+# randomness): on seed 0 alone the rows differ by about as much as one seed differs from another.
+SEEDS = (1, 2)
+SUITES["ablation-seeds"] = [replace(c, run_seed=s) for s in SEEDS for c in SUITES["ablation"]]
+SUITES["all"] = SUITES["engine"] + SUITES["ablation"] + SUITES["ablation-seeds"]
 
 METRICS = ("v_iou", "chamfer_cm", "p2s_cm", "nc", "psnr", "ssim", "lpips", "mpjpe_mm", "mve_mm", "cd_mm", "pcdr",
            "interpenetration_l", "seg_iou")
@@ -67,12 +72,13 @@ def run_case(case: Case, work: Path) -> list[dict]:
     if not (scene_dir / "gt" / "body_params.npz").is_file():
         synth(scene_dir, people=case.people, frames=case.frames, size=case.size, seed=case.seed, motion=case.motion, camera=case.camera)
     rows = []
-    base_dir = scene_dir / "initial_bodies"
+    suffix = f"_seed{case.run_seed}" if case.run_seed else ""
+    base_dir = scene_dir / f"initial_bodies{suffix}"
     if not (base_dir / "poses.npz").is_file():
-        write_initial_bodies(scene_dir / "gt", base_dir, 1.0, case.seed)
+        write_initial_bodies(scene_dir / "gt", base_dir, 1.0, case.run_seed)
         rows.append(_row(case, "initial bodies", evaluate(base_dir, scene_dir / "gt"), {}))
-    out = scene_dir / ("run_" + "".join(c if c.isalnum() else "_" for c in case.method).strip("_"))
-    opts = ReconstructOptions(preset=case.preset, seed=case.seed, init_from=str(scene_dir / "gt"), **case.options)
+    out = scene_dir / ("run_" + "".join(c if c.isalnum() else "_" for c in case.method).strip("_") + suffix)
+    opts = ReconstructOptions(preset=case.preset, seed=case.run_seed, init_from=str(scene_dir / "gt"), **case.options)
     t0 = time.perf_counter()
     result = reconstruct(scene_dir / "video.mp4", out, opts)
     wall = time.perf_counter() - t0
@@ -88,8 +94,14 @@ def run_case(case: Case, work: Path) -> list[dict]:
 
 
 def _row(case: Case, method: str, metrics: dict, extra: dict) -> dict:
-    return {"scene": case.scene, "method": method, "case": asdict(case), "metrics": {k: metrics.get(k) for k in METRICS},
+    return {"scene": case.scene, "method": method, "run_seed": case.run_seed, "case": asdict(case),
+            "metrics": {k: metrics.get(k) for k in METRICS},
             "aligned": metrics.get("aligned"), "per_person": metrics.get("per_person"), "notes": metrics.get("notes"), **extra}
+
+
+def _key(row: dict) -> tuple:
+    """Rows are unique per scene, method and run seed (rows written before run seeds: seed 0)."""
+    return row["scene"], row["method"], row.get("run_seed", 0)
 
 
 def run_suite(name: str, work: Path, results: Path, threads: int | None = 2) -> list[dict]:
@@ -107,7 +119,7 @@ def run_suite(name: str, work: Path, results: Path, threads: int | None = 2) -> 
     for case in SUITES[name]:
         for row in run_case(case, work):
             row["threads"] = torch.get_num_threads()
-            rows = [r for r in rows if (r["scene"], r["method"]) != (row["scene"], row["method"])] + [row]
+            rows = [r for r in rows if _key(r) != _key(row)] + [row]
             results.parent.mkdir(parents=True, exist_ok=True)
             results.write_text(json.dumps(rows, indent=1, default=str))
     return rows
@@ -121,16 +133,69 @@ def _fmt(value) -> str:
     return str(value)
 
 
+SEED_METRICS = ("v_iou", "chamfer_cm", "p2s_cm", "nc", "psnr", "mpjpe_mm", "interpenetration_l", "seg_iou")
+LOWER_IS_BETTER = {"chamfer_cm", "p2s_cm", "mpjpe_mm", "interpenetration_l"}
+
+
+def _stats(values: list[float]) -> str:
+    import statistics
+
+    if not values:
+        return "—"
+    mean = statistics.fmean(values)
+    return _fmt(mean) if len(values) == 1 else f"{_fmt(mean)} ± {_fmt(statistics.stdev(values))}"
+
+
+def _short(method: str) -> str:
+    """'(b) + progressive prompting' -> '(b)'; 'initial bodies' stays."""
+    return method.split(" ", 1)[0] if method.startswith("(") else method
+
+
+def _seed_tables(rows: list[dict]) -> list[str]:
+    """Mean ± sd over run seeds of the ablation rows, and each component's paired change."""
+    scene = SUITES["ablation"][0].scene
+    methods = ["initial bodies"] + [c.method for c in SUITES["ablation"]]
+    by = {(r["method"], r.get("run_seed", 0)): r for r in rows if r["scene"] == scene and r["method"] in methods}
+    seeds = sorted({s for m, s in by if m == methods[-1]})
+    if len(seeds) < 2:
+        return []
+    lines = ["", f"## Ablation over run seeds ({scene})", "",
+             f"Run seeds {', '.join(map(str, seeds))}: each seed draws new initial-body noise, segmenter and training "
+             "randomness, the same for every row of that seed. Mean ± sample sd over the seeds.", "",
+             "| method | seeds | " + " | ".join(SEED_METRICS) + " | wall s |", "|---" * (len(SEED_METRICS) + 3) + "|"]
+    for m in methods:
+        got = [by[(m, s)] for s in seeds if (m, s) in by]
+        cells = [_stats([r["metrics"][k] for r in got if r["metrics"].get(k) is not None]) for k in SEED_METRICS]
+        wall = _stats([r["wall_s"] for r in got if r.get("wall_s")])
+        lines.append(f"| {m} | {len(got)} | " + " | ".join(cells) + f" | {wall} |")
+    lines += ["", "Paired change per seed (row minus the row above it); in brackets, the seeds where it is an "
+              "improvement.", "",
+              "| change | " + " | ".join(SEED_METRICS) + " |", "|---" * (len(SEED_METRICS) + 1) + "|"]
+    for lo, hi in zip(methods[:-1], methods[1:]):
+        cells = []
+        for k in SEED_METRICS:
+            d = [by[(hi, s)]["metrics"][k] - by[(lo, s)]["metrics"][k] for s in seeds
+                 if (lo, s) in by and (hi, s) in by and by[(hi, s)]["metrics"].get(k) is not None
+                 and by[(lo, s)]["metrics"].get(k) is not None]
+            better = sum((x < 0) if k in LOWER_IS_BETTER else (x > 0) for x in d)
+            cells.append(f"{_stats(d)} ({better}/{len(d)})" if d else "—")
+        lines.append(f"| {_short(hi)} vs {_short(lo)} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def render_table(rows: list[dict]) -> str:
     """The markdown of docs/benchmarks.md, from the results rows only."""
     lines = [
         "# Benchmarks", "",
         "Generated by `multiply bench` from `benchmarks/results.json`; do not edit by hand.",
         "Synthetic scenes (`multiply synth`, seed 0), `--init-from` the ground truth with the default noise;",
-        "metrics from `multiply evaluate` (camera space, see docs/evaluation.md).", "",
+        "metrics from `multiply evaluate` (camera space, see docs/evaluation.md). The table holds run seed 0;",
+        "the ablation's other run seeds are summarised after the stage times.", "",
         "| scene | method | " + " | ".join(METRICS) + " | wall s | peak RSS MB |",
         "|---" * (len(METRICS) + 4) + "|",
     ]
+    seeded = [r for r in rows if r.get("run_seed", 0) != 0]
+    rows = [r for r in rows if r.get("run_seed", 0) == 0]
     for r in rows:
         cells = [_fmt(r["metrics"].get(k)) for k in METRICS]
         method = f"{r['method']} ({r['note']})" if r.get("note") else r["method"]
@@ -140,6 +205,7 @@ def render_table(rows: list[dict]) -> str:
         if r.get("stage_seconds"):
             stages = ", ".join(f"{k} {v:.0f}" for k, v in {**r["timings_s"], **r["stage_seconds"]}.items())
             lines.append(f"| {r['scene']} | {r['method']} | {stages} |")
+    lines += _seed_tables(rows + seeded)
     lines += ["", "## Other benchmark scripts", "",
               "Each prints its figures; run them from the repository root.", "",
               "* `benchmarks/cost_scaling.py`: how a preview run's cost grows with frames, people and",

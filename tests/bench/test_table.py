@@ -22,3 +22,36 @@ def test_table_has_every_row_metric_and_note():
     assert any(line.startswith("| 2p_hug | initial bodies | 0.432 |") for line in lines)
     assert any(line.startswith("| 2p_hug | (a) engine (older engine) | 0.725 |") for line in lines)
     assert "optimise 10, joint 9" in table
+
+
+def test_seed_tables_give_mean_sd_and_paired_changes():
+    from multiply.bench import SUITES
+
+    scene = SUITES["ablation"][0].scene
+    methods = ["initial bodies"] + [c.method for c in SUITES["ablation"]]
+    rows = []
+    # v_iou per (method, seed): (a) beats the initial bodies on every seed; (b) beats (a) on seeds 0
+    # and 1 but not on 2; (c) equals (b).
+    values = {0: [0.40, 0.60, 0.62, 0.62], 1: [0.42, 0.64, 0.66, 0.66], 2: [0.44, 0.62, 0.61, 0.61]}
+    for seed, vs in values.items():
+        for method, v in zip(methods, vs):
+            row = _row(method, v)
+            row["scene"], row["run_seed"] = scene, seed
+            row["metrics"]["mpjpe_mm"] = 50.0 - 10 * v
+            rows.append(row)
+    table = render_table(rows)
+    assert "## Ablation over run seeds" in table and "Run seeds 0, 1, 2" in table
+    line = next(x for x in table.splitlines() if x.startswith(f"| {methods[1]} | 3 |"))
+    assert "0.620 ± 0.020" in line  # mean and sample sd of 0.60, 0.64, 0.62
+    b_vs_a = next(x for x in table.splitlines() if x.startswith("| (b) vs (a) |"))
+    assert "(2/3)" in b_vs_a.split("|")[2]  # v_iou improved on two seeds of three
+    assert "(2/3)" in b_vs_a.split("|")[7]  # mpjpe (lower is better) too
+    c_vs_b = next(x for x in table.splitlines() if x.startswith("| (c) vs (b) |"))
+    assert "0.000 ± 0.000 (0/3)" in c_vs_b
+    # The main table keeps seed 0 only: one line per method of the scene.
+    main = table.split("## Time per stage")[0].splitlines()
+    assert sum(x.startswith(f"| {scene} | {methods[1]} |") for x in main) == 1
+
+
+def test_seed_tables_absent_with_one_seed():
+    assert "run seeds" not in render_table([_row("initial bodies", 0.4)])
