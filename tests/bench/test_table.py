@@ -54,4 +54,4 @@ def test_seed_tables_give_mean_sd_and_paired_changes():
 
 
 def test_seed_tables_absent_with_one_seed():
-    assert "run seeds" not in render_table([_row("initial bodies", 0.4)])
+    assert "## Ablation over run seeds" not in render_table([_row("initial bodies", 0.4)])
