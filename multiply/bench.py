@@ -216,6 +216,8 @@ def render_table(rows: list[dict]) -> str:
               "  colours observed in the input reaches (see docs/evaluation.md, Novel view).",
               "* `benchmarks/true_pose_ceiling.py`: the engine on the true bodies, never moved: what the",
               "  fields reach when the poses are right (docs/design.md, Meshes).",
+              "* `benchmarks/repose_with_truth.py`: a finished run's meshes posed with the true bodies:",
+              "  whether its fields or its per-frame poses lose the V-IoU (docs/design.md, Meshes).",
               "* `benchmarks/pose_error_sources.py`: the body fit from noise and from the truth, with",
               "  weight variants: where the pose error comes from (docs/design.md, Body fit).",
               "* `benchmarks/bench_fields.py` (field throughput against the MLP reference),",
