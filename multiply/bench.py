@@ -143,7 +143,10 @@ def _stats(values: list[float]) -> str:
     if not values:
         return "—"
     mean = statistics.fmean(values)
-    return _fmt(mean) if len(values) == 1 else f"{_fmt(mean)} ± {_fmt(statistics.stdev(values))}"
+    if len(values) == 1:
+        return _fmt(mean)
+    sd = statistics.stdev(values)
+    return f"{_fmt(mean)} ± {sd:.1f}" if abs(mean) >= 10 else f"{_fmt(mean)} ± {sd:.3f}"
 
 
 def _short(method: str) -> str:
@@ -162,12 +165,18 @@ def _seed_tables(rows: list[dict]) -> list[str]:
     lines = ["", f"## Ablation over run seeds ({scene})", "",
              f"Run seeds {', '.join(map(str, seeds))}: each seed draws new initial-body noise, segmenter and training "
              "randomness, the same for every row of that seed. Mean ± sample sd over the seeds.", "",
-             "| method | seeds | " + " | ".join(SEED_METRICS) + " | wall s |", "|---" * (len(SEED_METRICS) + 3) + "|"]
+             "| method | seeds | " + " | ".join(SEED_METRICS) + " | wall s per seed |", "|---" * (len(SEED_METRICS) + 3) + "|"]
+    notes: dict[str, int] = {}
     for m in methods:
         got = [by[(m, s)] for s in seeds if (m, s) in by]
         cells = [_stats([r["metrics"][k] for r in got if r["metrics"].get(k) is not None]) for k in SEED_METRICS]
-        wall = _stats([r["wall_s"] for r in got if r.get("wall_s")])
-        lines.append(f"| {m} | {len(got)} | " + " | ".join(cells) + f" | {wall} |")
+        walls = []
+        for r in got:
+            if r.get("wall_s"):
+                mark = "†" * notes.setdefault(r["note"], len(notes) + 1) if r.get("note") else ""
+                walls.append(f"{r['wall_s']:.0f}{mark}")
+        lines.append(f"| {m} | {len(got)} | " + " | ".join(cells) + f" | {' / '.join(walls) or '—'} |")
+    lines += [""] + [f"{'†' * k} {note}" for note, k in notes.items()] if notes else []
     lines += ["", "Paired change per seed (row minus the row above it); in brackets, the seeds where it is an "
               "improvement.", "",
               "| change | " + " | ".join(SEED_METRICS) + " |", "|---" * (len(SEED_METRICS) + 1) + "|"]

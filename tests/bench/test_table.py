@@ -38,11 +38,14 @@ def test_seed_tables_give_mean_sd_and_paired_changes():
             row = _row(method, v)
             row["scene"], row["run_seed"] = scene, seed
             row["metrics"]["mpjpe_mm"] = 50.0 - 10 * v
+            if seed == 1:
+                row["note"] = "shared the cores"
             rows.append(row)
     table = render_table(rows)
     assert "## Ablation over run seeds" in table and "Run seeds 0, 1, 2" in table
     line = next(x for x in table.splitlines() if x.startswith(f"| {methods[1]} | 3 |"))
     assert "0.620 ± 0.020" in line  # mean and sample sd of 0.60, 0.64, 0.62
+    assert line.endswith("| 12 / 12† / 12 |") and "† shared the cores" in table  # per-seed wall times, marked
     b_vs_a = next(x for x in table.splitlines() if x.startswith("| (b) vs (a) |"))
     assert "(2/3)" in b_vs_a.split("|")[2]  # v_iou improved on two seeds of three
     assert "(2/3)" in b_vs_a.split("|")[7]  # mpjpe (lower is better) too
