@@ -180,7 +180,7 @@ def _seed_tables(rows: list[dict]) -> list[str]:
     lines += ["", "Paired change per seed (row minus the row above it); in brackets, the seeds where it is an "
               "improvement.", "",
               "| change | " + " | ".join(SEED_METRICS) + " |", "|---" * (len(SEED_METRICS) + 1) + "|"]
-    for lo, hi in zip(methods[:-1], methods[1:]):
+    for lo, hi in zip(methods[:-1], methods[1:], strict=True):
         cells = []
         for k in SEED_METRICS:
             d = [by[(hi, s)]["metrics"][k] - by[(lo, s)]["metrics"][k] for s in seeds

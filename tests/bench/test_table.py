@@ -34,7 +34,7 @@ def test_seed_tables_give_mean_sd_and_paired_changes():
     # and 1 but not on 2; (c) equals (b).
     values = {0: [0.40, 0.60, 0.62, 0.62], 1: [0.42, 0.64, 0.66, 0.66], 2: [0.44, 0.62, 0.61, 0.61]}
     for seed, vs in values.items():
-        for method, v in zip(methods, vs):
+        for method, v in zip(methods, vs, strict=True):
             row = _row(method, v)
             row["scene"], row["run_seed"] = scene, seed
             row["metrics"]["mpjpe_mm"] = 50.0 - 10 * v
