@@ -1,0 +1,86 @@
+"""How good are the `prompted` segmenter's masks, and which settings help? Scored against gt.
+
+Prompts each frame of a synthetic scene the way progressive prompting does
+(:func:`multiply.training.prompting._prompts_for_frame`): the mesh masks of a finished run
+(its ``masks/*.png``) as mask prompts, keypoints as positive / negative points, the other
+people's masks as ``exclude``. Keypoints are the run's own bodies' (``poses.npz``) projected
+into its cameras, as in training, or with ``--gt-keypoints`` the ground truth's 2D keypoints.
+No BlazePose prior and no depth ordering (the run's meshes are already occlusion-resolved).
+Prints the mean per-person IoU against the ground-truth instance masks of the prompt itself
+and of the segmenter with the default and each ``--variant`` of :class:`PromptedConfig`.
+
+    python benchmarks/segmenter_sweep.py --scene /work/bench/2p_hug_static_32f_256px \\
+        --recon RUN_DIR [--variant erode=0] [--variant erode=0,core=0.03] [--every 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from PIL import Image
+
+from multiply.evaluation.loaders import load_cameras
+from multiply.segmentation import make_segmenter, segment_people
+from multiply.segmentation.prompted import PromptedConfig
+from multiply.training.prompting import _prompts_for_frame
+
+
+def parse_variant(text: str) -> dict:
+    """``"erode=0,core=0.03"`` -> overrides of :class:`PromptedConfig`."""
+    out = {}
+    for item in filter(None, text.split(",")):
+        key, value = (s.strip() for s in item.split("="))
+        out[key] = type(getattr(PromptedConfig(), key))(float(value))
+    return out
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    union = np.count_nonzero(a | b)
+    return np.count_nonzero(a & b) / union if union else 1.0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scene", type=Path, required=True)
+    ap.add_argument("--recon", type=Path, required=True, help="a finished run whose masks/ are the mesh prompts")
+    ap.add_argument("--variant", action="append", default=[])
+    ap.add_argument("--gt-keypoints", action="store_true", help="point prompts from the gt 2D keypoints")
+    ap.add_argument("--every", type=int, default=2, help="use every n-th optimised frame")
+    args = ap.parse_args()
+
+    poses = np.load(args.recon / "poses.npz")
+    frame_ids = [int(f) for f in poses["frame_ids"]]
+    cams = load_cameras(args.recon / "cameras.json")
+    gt_kp = np.load(args.scene / "gt" / "keypoints.npz")["coco2d"]
+    P = poses["shape"].shape[0]
+    rows: dict[str, dict | None] = {"mesh prompt itself": None, "default": {}}
+    rows.update({v: parse_variant(v) for v in args.variant})
+    for name, overrides in rows.items():
+        segmenter = None if overrides is None else make_segmenter("prompted", **overrides)
+        scores, t0 = [], time.perf_counter()
+        for i in range(0, len(frame_ids), args.every):
+            f = frame_ids[i]
+            image = np.array(Image.open(args.scene / "gt" / "images" / f"{f:04d}.png").convert("RGB"))
+            gt = np.array(Image.open(args.scene / "gt" / "masks" / f"{f:04d}.png"))
+            ids = np.array(Image.open(args.recon / "masks" / f"{f:04d}.png"))
+            mesh = np.stack([ids == p + 1 for p in range(P)])
+            if segmenter is None:
+                masks = mesh
+            else:
+                if args.gt_keypoints:
+                    kp = gt_kp[f]
+                else:
+                    uv, _ = cams[i].project(torch.as_tensor(poses["keypoints"][i], dtype=torch.float32))
+                    kp = uv.numpy()
+                masks, _ = segment_people(segmenter, image, _prompts_for_frame(mesh, kp, None, 2), key=f)
+            scores += [iou(masks[p], gt == p + 1) for p in range(P)]
+        print(f"{name:<24} IoU vs gt {np.mean(scores):.3f}   ({time.perf_counter() - t0:.0f} s, {len(scores)} person-frames)")
+
+
+if __name__ == "__main__":
+    main()
