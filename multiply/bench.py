@@ -227,6 +227,8 @@ def render_table(rows: list[dict]) -> str:
               "  fields reach when the poses are right (docs/design.md, Meshes).",
               "* `benchmarks/repose_with_truth.py`: a finished run's meshes posed with the true bodies:",
               "  whether its fields or its per-frame poses lose the V-IoU (docs/design.md, Meshes).",
+              "* `benchmarks/segmenter_sweep.py`: the prompted segmenter's masks against the ground truth,",
+              "  prompted by a run's meshes, per setting (docs/segmentation.md, Measured).",
               "* `benchmarks/pose_error_sources.py`: the body fit from noise and from the truth, with",
               "  weight variants: where the pose error comes from (docs/design.md, Body fit).",
               "* `benchmarks/bench_fields.py` (field throughput against the MLP reference),",
