@@ -105,11 +105,14 @@ def _key(row: dict) -> tuple:
 
 
 def run_suite(name: str, work: Path, results: Path, threads: int | None = 2) -> list[dict]:
-    """Run a suite, merging its rows into ``results`` (rows of the same scene+method are replaced).
+    """Run a suite, merging its rows into ``results`` (rows of the same scene, method and run
+    seed are replaced).
 
-    ``threads`` pins torch's CPU thread count for every case (None: leave it): the body fit and
-    the optimiser are deterministic for a seed only at a fixed thread count (on the 2-person hug
-    MPJPE read 19.4 mm with 2 threads and 24.2 mm with 1), so rows record the count they ran with.
+    ``threads`` pins torch's CPU thread count for every case (None: leave it). Results change
+    with the thread count (on the 2-person hug MPJPE read 19.4 mm with 2 threads and 24.2 mm
+    with 1), so rows record the count they ran with. Even at a fixed count a rerun is not
+    bit-identical: the same segmented-mask row at seed 0 read V-IoU 0.671 and 0.644 in two runs
+    (docs/segmentation.md), which is why the ablation runs over several seeds.
     """
     import torch
 
