@@ -31,7 +31,7 @@ import torch
 import trimesh
 
 from multiply.body import load_body_model
-from multiply.body.base import canonical_body
+from multiply.body.base import canonical_body, canonical_to_posed
 from multiply.deformation.skinning import forward_skin_points
 from multiply.evaluation.loaders import load_cameras
 from multiply.evaluation.protocol import evaluate
@@ -69,7 +69,7 @@ def repose(recon: Path, gt_dir: Path, out: Path, truth: bool, forward_k: int = 7
                 pose = torch.as_tensor(poses["pose"][:, p], dtype=torch.float32)
                 trans = torch.as_tensor(poses["translation"][:, p], dtype=torch.float32)
             posed = body(shape.expand(F, -1).contiguous(), pose, trans)
-            transforms = posed.transforms @ torch.linalg.inv(canon.transforms)
+            transforms = canonical_to_posed(canon, posed)
             moved = forward_skin_points(verts, canon.vertices[0], body.skinning_weights, transforms, k=forward_k)
         archive["vertices"] = moved.numpy().astype(archive["vertices"].dtype)
         np.savez(out / "people" / pid / "posed.npz", **archive)

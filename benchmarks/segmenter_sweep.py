@@ -1,7 +1,7 @@
 """How good are the `prompted` segmenter's masks, and which settings help? Scored against gt.
 
 Prompts each frame of a synthetic scene the way progressive prompting does
-(:func:`multiply.training.prompting._prompts_for_frame`): the mesh masks of a finished run
+(:func:`multiply.training.prompting.prompts_for_frame`): the mesh masks of a finished run
 (its ``masks/*.png``) as mask prompts, keypoints as positive / negative points, the other
 people's masks as ``exclude``. Keypoints are the run's own bodies' (``poses.npz``) projected
 into its cameras, as in training, or with ``--gt-keypoints`` the ground truth's 2D keypoints.
@@ -16,7 +16,6 @@ and of the segmenter with the default and each ``--variant`` of :class:`Prompted
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -27,7 +26,7 @@ from PIL import Image
 from multiply.evaluation.loaders import load_cameras
 from multiply.segmentation import make_segmenter, segment_people
 from multiply.segmentation.prompted import PromptedConfig
-from multiply.training.prompting import _prompts_for_frame
+from multiply.training.prompting import iou, prompts_for_frame
 
 
 def parse_variant(text: str) -> dict:
@@ -37,11 +36,6 @@ def parse_variant(text: str) -> dict:
         key, value = (s.strip() for s in item.split("="))
         out[key] = type(getattr(PromptedConfig(), key))(float(value))
     return out
-
-
-def iou(a: np.ndarray, b: np.ndarray) -> float:
-    union = np.count_nonzero(a | b)
-    return np.count_nonzero(a & b) / union if union else 1.0
 
 
 def main() -> None:
@@ -77,7 +71,7 @@ def main() -> None:
                 else:
                     uv, _ = cams[i].project(torch.as_tensor(poses["keypoints"][i], dtype=torch.float32))
                     kp = uv.numpy()
-                masks, _ = segment_people(segmenter, image, _prompts_for_frame(mesh, kp, None, 2), key=f)
+                masks, _ = segment_people(segmenter, image, prompts_for_frame(mesh, kp, None, 2), key=f)
             scores += [iou(masks[p], gt == p + 1) for p in range(P)]
         print(f"{name:<24} IoU vs gt {np.mean(scores):.3f}   ({time.perf_counter() - t0:.0f} s, {len(scores)} person-frames)")
 

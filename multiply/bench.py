@@ -179,16 +179,19 @@ def _seed_tables(rows: list[dict]) -> list[str]:
                 mark = "†" * notes.setdefault(r["note"], len(notes) + 1) if r.get("note") else ""
                 walls.append(f"{r['wall_s']:.0f}{mark}")
         lines.append(f"| {m} | {len(got)} | " + " | ".join(cells) + f" | {' / '.join(walls) or '—'} |")
-    lines += [""] + [f"{'†' * k} {note}" for note, k in notes.items()] if notes else []
+    if notes:
+        lines += [""] + [f"{'†' * k} {note}" for note, k in notes.items()]
     lines += ["", "Paired change per seed (row minus the row above it); in brackets, the seeds where it is an "
               "improvement.", "",
               "| change | " + " | ".join(SEED_METRICS) + " |", "|---" * (len(SEED_METRICS) + 1) + "|"]
+    def value(method: str, seed: int, k: str) -> float | None:
+        return by[(method, seed)]["metrics"].get(k) if (method, seed) in by else None
+
     for lo, hi in zip(methods[:-1], methods[1:], strict=True):
         cells = []
         for k in SEED_METRICS:
-            d = [by[(hi, s)]["metrics"][k] - by[(lo, s)]["metrics"][k] for s in seeds
-                 if (lo, s) in by and (hi, s) in by and by[(hi, s)]["metrics"].get(k) is not None
-                 and by[(lo, s)]["metrics"].get(k) is not None]
+            pairs = [(value(lo, s, k), value(hi, s, k)) for s in seeds]
+            d = [b - a for a, b in pairs if a is not None and b is not None]
             better = sum((x < 0) if k in LOWER_IS_BETTER else (x > 0) for x in d)
             cells.append(f"{_stats(d)} ({better}/{len(d)})" if d else "—")
         lines.append(f"| {_short(hi)} vs {_short(lo)} | " + " | ".join(cells) + " |")
@@ -206,8 +209,7 @@ def render_table(rows: list[dict]) -> str:
         "| scene | method | " + " | ".join(METRICS) + " | wall s | peak RSS MB |",
         "|---" * (len(METRICS) + 4) + "|",
     ]
-    seeded = [r for r in rows if r.get("run_seed", 0) != 0]
-    rows = [r for r in rows if r.get("run_seed", 0) == 0]
+    all_rows, rows = rows, [r for r in rows if r.get("run_seed", 0) == 0]
     for r in rows:
         cells = [_fmt(r["metrics"].get(k)) for k in METRICS]
         method = f"{r['method']} ({r['note']})" if r.get("note") else r["method"]
@@ -217,7 +219,7 @@ def render_table(rows: list[dict]) -> str:
         if r.get("stage_seconds"):
             stages = ", ".join(f"{k} {v:.0f}" for k, v in {**r["timings_s"], **r["stage_seconds"]}.items())
             lines.append(f"| {r['scene']} | {r['method']} | {stages} |")
-    lines += _seed_tables(rows + seeded)
+    lines += _seed_tables(all_rows)
     lines += ["", "## Other benchmark scripts", "",
               "Each prints its figures; run them from the repository root.", "",
               "* `benchmarks/cost_scaling.py`: how a preview run's cost grows with frames, people and",

@@ -85,7 +85,7 @@ def iou(a: np.ndarray, b: np.ndarray) -> float:
     return 1.0 if union == 0 else float(np.logical_and(a, b).sum() / union)
 
 
-def _prompts_for_frame(mesh_masks: np.ndarray, keypoints: np.ndarray, prior: np.ndarray | None, margin: int) -> list[Prompts]:
+def prompts_for_frame(mesh_masks: np.ndarray, keypoints: np.ndarray, prior: np.ndarray | None, margin: int) -> list[Prompts]:
     """Prompts of every person from rendered masks [P,H,W] and projected keypoints [P,K,2]."""
     P, H, W = mesh_masks.shape
     prompts = []
@@ -140,7 +140,7 @@ def segment_from_bodies(
         depth = np.stack([rasterize([v], [fc], cam).depth.numpy() for v, fc in zip(verts, faces, strict=True)])
         uv, _ = cam.project(keypoints[f])
         prior = None if data.mask_prior is None else data.mask_prior[f].numpy()
-        prompts = _prompts_for_frame(mesh_masks, uv.numpy(), prior, cfg.keypoint_margin)
+        prompts = prompts_for_frame(mesh_masks, uv.numpy(), prior, cfg.keypoint_margin)
         masks, _ = segment_people(segmenter, data.images[f].numpy(), prompts, depth=depth, key=f)
         data.masks[f] = torch.from_numpy(masks)
         conf.append(float(np.mean([iou(mesh_masks[p], masks[p]) for p in range(data.persons)])))
