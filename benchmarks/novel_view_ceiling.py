@@ -115,7 +115,7 @@ def error_split(recon: Path, gt_dir: Path) -> dict:
     cams = load_cameras(gt.novel_dir / "cameras.json")
     se = {"both": 0.0, "silhouette": 0.0}
     n = 0
-    for f in protocol._select_frames(pred, gt, 8):
+    for f in protocol.select_frames(pred, gt, 8):
         g_img = read_image(gt.novel_dir / "images" / f"{f:04d}.png")
         g_fg = read_mask(gt.novel_dir / "masks" / f"{f:04d}.png") > 0
         p_img, p_fg, _ = protocol._render(pred, f, cams[f])

@@ -110,7 +110,8 @@ def _anny():
 # ----------------------------------------------------------------------------- frames, people
 
 
-def _select_frames(pred: SceneRecord, gt: SceneRecord, max_frames: int) -> list[int]:
+def select_frames(pred: SceneRecord, gt: SceneRecord, max_frames: int) -> list[int]:
+    """The frames :func:`evaluate` scores: up to ``max_frames`` spread evenly over the shared ones."""
     common = sorted(set(pred.frame_ids.tolist()) & set(gt.frame_ids.tolist()))
     if not common:
         raise MultiplyError(
@@ -507,7 +508,7 @@ def _evaluate(recon_dir: Path, gt_dir: Path, max_frames: int) -> dict:
     if len(cams) < len(gt.frame_ids):
         raise MultiplyError("invalid_input", f"{gt.root}/cameras.json has fewer cameras than frames")
     _into_gt_world(pred, cams)
-    frames = _select_frames(pred, gt, max_frames)
+    frames = select_frames(pred, gt, max_frames)
     match, method = _match(pred, gt, frames)
     notes: dict[str, str] = {}
     people = [{"id": gt.person_ids[g], "matched_id": None if p is None else pred.person_ids[p],

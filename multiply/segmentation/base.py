@@ -57,6 +57,9 @@ class Prompts:
     """``[H, W]`` bool: other people's mesh pixels, treated as definite background."""
     prior: np.ndarray | None = None
     """``[H, W]`` float in ``[0, 1]``: a learned person-mask prior (e.g. BlazePose's mask)."""
+    plate_diff: np.ndarray | None = None
+    """``[H, W]`` float: colour distance (0-255) of the image from a static camera's background
+    plate (:class:`multiply.segmentation.plate.BackgroundPlate`), NaN where it is unknown."""
 
     def __post_init__(self) -> None:
         self.positive = _points(self.positive)
@@ -67,13 +70,15 @@ class Prompts:
             self.exclude = np.asarray(self.exclude).astype(bool)
         if self.prior is not None:
             self.prior = np.asarray(self.prior, dtype=np.float32)
+        if self.plate_diff is not None:
+            self.plate_diff = np.asarray(self.plate_diff, dtype=np.float32)
         if self.box is not None:
             x0, y0, x1, y1 = (float(v) for v in self.box)
             self.box = (min(x0, x1), min(y0, y1), max(x0, x1), max(y0, y1))
 
     def check(self, height: int, width: int) -> None:
         """Raise ``ValueError`` when a map prompt does not have the image's ``[H, W]`` shape."""
-        for name in ("mask", "exclude", "prior"):
+        for name in ("mask", "exclude", "prior", "plate_diff"):
             value = getattr(self, name)
             if value is not None and value.shape != (height, width):
                 raise ValueError(

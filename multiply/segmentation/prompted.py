@@ -14,7 +14,9 @@ most ``max_side`` pixels for speed):
 * definite foreground also where the prior exceeds ``prior_definite``;
 * probable foreground: the mask prompt eroded by ``erode`` and pixels where the prior exceeds
   ``prior_threshold``; with neither, the box interior (what ``GC_INIT_WITH_RECT`` would do);
-* probable background: the rest of the allowed region (the ring around the mask prompt).
+* probable background: the rest of the allowed region (the ring around the mask prompt);
+* with a static camera's background plate (``Prompts.plate_diff``), undecided pixels far from
+  the plate become definite foreground and those matching it definite background.
 
 Later writers win: positive discs, then negative discs, then ``exclude``. The hard constraints
 are applied once more to the full-resolution output. With only points, the region is their box
@@ -83,6 +85,13 @@ class PromptedConfig:
     is more reliable than GrabCut's colour models where clothing resembles the background; on
     the hug ablation (BlazePose prior) initial-mask IoU 0.659 (None) -> 0.683 (0.8);
     0.7 gave 0.693 but over-grows a shifted, blurred prior (tests/segmentation)."""
+    plate_fg: float | None = 40.0
+    """Where the trimap is undecided (probable fore- or background), pixels differing from the
+    static background plate (``Prompts.plate_diff``) by more than this are DEFINITE foreground
+    (None: never). On the hug, prompted by an engine run's meshes: per-person IoU 0.859 -> 0.919
+    with 40 / 10 (25 / 8: 0.899, 60 / 15: 0.919, 50 / 12: 0.919)."""
+    plate_bg: float | None = 10.0
+    """... and pixels within this of the plate are DEFINITE background (None: never)."""
     points_margin: float = 0.5
     """With points only: their box is grown by this fraction of its size (at least
     ``points_min_grow`` of the image's shorter side) and used as the box (a weak fallback)."""
@@ -233,6 +242,14 @@ class PromptedSegmenter:
             if own is not None and cfg.exclude_keeps_own:
                 ex &= ~own
             labels[ex] = cv2.GC_BGD
+        if prompts.plate_diff is not None:
+            # Only undecided pixels: hard prompts (points, exclude, core, outside) stay as they are.
+            undecided = (labels == cv2.GC_PR_FGD) | (labels == cv2.GC_PR_BGD)
+            diff = np.nan_to_num(prompts.plate_diff, nan=-1.0)  # unknown plate: neither
+            if cfg.plate_fg is not None:
+                labels[undecided & to_work(diff > cfg.plate_fg)] = cv2.GC_FGD
+            if cfg.plate_bg is not None:
+                labels[undecided & to_work((diff >= 0) & (diff < cfg.plate_bg))] = cv2.GC_BGD
         return labels
 
     def _grabcut(self, image: np.ndarray, labels: np.ndarray) -> np.ndarray:

@@ -22,6 +22,7 @@ from multiply.export.marching import ExtractConfig, extract_sdf_grids, grid_to_m
 from multiply.fields.person import PersonFields
 from multiply.rendering.raster import rasterize
 from multiply.segmentation import Prompts, segment_people
+from multiply.segmentation.plate import BackgroundPlate, PlateConfig, cameras_static
 from multiply.training.bodies import BodyParams
 from multiply.training.data import SceneData
 from multiply.training.model import LayeredScene
@@ -35,6 +36,8 @@ class PromptingConfig:
     learned_after: float = 0.2  # fraction of training after which prompts use the learned meshes
     extract: ExtractConfig = field(default_factory=lambda: ExtractConfig(coarse=24, fine=64))
     keypoint_margin: int = 2  # px a keypoint must lie inside its own mask to be a positive point
+    # Static cameras: a background plate from the frames' uncovered pixels as a segmenter cue.
+    plate: PlateConfig = field(default_factory=PlateConfig)
 
 
 @dataclass
@@ -46,6 +49,7 @@ class Refresh:
     confidence: list[float]  # per frame
     threshold: float
     reliable: int
+    plate_frames: int = 0  # frames whose prompts carried the background-plate cue
 
 
 def frame_meshes(
@@ -85,8 +89,12 @@ def iou(a: np.ndarray, b: np.ndarray) -> float:
     return 1.0 if union == 0 else float(np.logical_and(a, b).sum() / union)
 
 
-def prompts_for_frame(mesh_masks: np.ndarray, keypoints: np.ndarray, prior: np.ndarray | None, margin: int) -> list[Prompts]:
-    """Prompts of every person from rendered masks [P,H,W] and projected keypoints [P,K,2]."""
+def prompts_for_frame(
+    mesh_masks: np.ndarray, keypoints: np.ndarray, prior: np.ndarray | None, margin: int,
+    plate_diff: np.ndarray | None = None,
+) -> list[Prompts]:
+    """Prompts of every person from rendered masks [P,H,W] and projected keypoints [P,K,2]
+    (``plate_diff`` [H, W]: the frame's difference from the background plate, shared by all)."""
     P, H, W = mesh_masks.shape
     prompts = []
     for p in range(P):
@@ -108,7 +116,7 @@ def prompts_for_frame(mesh_masks: np.ndarray, keypoints: np.ndarray, prior: np.n
             mask=own if len(xs) else None, box=box,
             positive=np.array(pos, dtype=np.float32).reshape(-1, 2) + 0.5,
             negative=np.array(neg, dtype=np.float32).reshape(-1, 2) + 0.5,
-            exclude=others, prior=None if prior is None else prior[p],
+            exclude=others, prior=None if prior is None else prior[p], plate_diff=plate_diff,
         ))
     return prompts
 
@@ -129,21 +137,28 @@ def segment_from_bodies(
     meshes = frame_meshes(bodies, fields, source, cfg.extract, level)
     with torch.no_grad():
         keypoints = bodies.posed_all().keypoints.reshape(data.frames, data.persons, -1, 3).cpu()
-    conf = []
+    mesh_masks, depths = [], []
     for f in range(data.frames):
         cam = data.cameras[f]
         verts = [m[0] for m in meshes[f]]
         faces = [m[1] for m in meshes[f]]
-        joint = rasterize(verts, faces, cam)
-        inst = joint.instance.numpy()
-        mesh_masks = np.stack([inst == p for p in range(data.persons)])
-        depth = np.stack([rasterize([v], [fc], cam).depth.numpy() for v, fc in zip(verts, faces, strict=True)])
-        uv, _ = cam.project(keypoints[f])
+        inst = rasterize(verts, faces, cam).instance.numpy()
+        mesh_masks.append(np.stack([inst == p for p in range(data.persons)]))
+        depths.append(np.stack([rasterize([v], [fc], cam).depth.numpy() for v, fc in zip(verts, faces, strict=True)]))
+    images = data.images.numpy()
+    plate = None
+    if cfg.plate.enabled and cameras_static(data.cameras.K, data.cameras.R, data.cameras.t):
+        plate = BackgroundPlate.estimate(images, np.stack([m.any(0) for m in mesh_masks]), cfg.plate)
+    conf, plate_frames = [], 0
+    for f in range(data.frames):
+        uv, _ = data.cameras[f].project(keypoints[f])
         prior = None if data.mask_prior is None else data.mask_prior[f].numpy()
-        prompts = prompts_for_frame(mesh_masks, uv.numpy(), prior, cfg.keypoint_margin)
-        masks, _ = segment_people(segmenter, data.images[f].numpy(), prompts, depth=depth, key=f)
+        cue = None if plate is None else plate.cue(images[f], mesh_masks[f].any(0))
+        plate_frames += cue is not None
+        prompts = prompts_for_frame(mesh_masks[f], uv.numpy(), prior, cfg.keypoint_margin, cue)
+        masks, _ = segment_people(segmenter, images[f], prompts, depth=depths[f], key=f)
         data.masks[f] = torch.from_numpy(masks)
-        conf.append(float(np.mean([iou(mesh_masks[p], masks[p]) for p in range(data.persons)])))
+        conf.append(float(np.mean([iou(mesh_masks[f][p], masks[p]) for p in range(data.persons)])))
     threshold = float(np.median(conf))
     reliable = int(sum(c >= threshold for c in conf))
-    return Refresh(step, source, conf, threshold, reliable)
+    return Refresh(step, source, conf, threshold, reliable, plate_frames)

@@ -150,6 +150,8 @@ def test_segmented_initial_masks_use_the_blazepose_prior(scene: Path, tmp_path: 
     assert report["mask_prior"].startswith("blazepose"), report["mask_prior"]
     assert report["timings_s"]["mask_prior"] > 0
     assert report["confidence"] and 0 < report["confidence"][0]["threshold"] <= 1
+    # A static camera: every frame's prompts carried the background-plate cue.
+    assert report["confidence"][0]["plate_frames"] == 4, report["confidence"][0]
     from PIL import Image
 
     ids = [np.asarray(Image.open(p)) for p in sorted((out / "masks").glob("*.png"))]

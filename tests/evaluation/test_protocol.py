@@ -344,19 +344,19 @@ def test_frames_are_evenly_spaced_among_common_frames(scene: Path, tmp_path: Pat
     from multiply.evaluation.loaders import load_record
 
     gt = load_record(scene / "gt", "ground truth")
-    assert protocol._select_frames(gt, gt, 8) == list(range(FRAMES))
-    assert protocol._select_frames(gt, gt, 3) == [0, 2, 3]
-    assert protocol._select_frames(gt, gt, 1) == [0]
+    assert protocol.select_frames(gt, gt, 8) == list(range(FRAMES))
+    assert protocol.select_frames(gt, gt, 3) == [0, 2, 3]
+    assert protocol.select_frames(gt, gt, 1) == [0]
     out = as_reconstruction(scene / "gt", tmp_path / "out")
     poses = dict(np.load(out / "poses.npz"))
     poses["frame_ids"] = np.array([1, 2, 3, 7])  # frame 7 is not in the gt
     np.savez(out / "poses.npz", **poses)
     pred = load_record(out, "reconstruction")
-    assert protocol._select_frames(pred, gt, 2) == [1, 3]
+    assert protocol.select_frames(pred, gt, 2) == [1, 3]
     poses["frame_ids"] = np.array([7, 8, 9, 10])
     np.savez(out / "poses.npz", **poses)
     with pytest.raises(MultiplyError, match="share no frame"):
-        protocol._select_frames(load_record(out, "reconstruction"), gt, 2)
+        protocol.select_frames(load_record(out, "reconstruction"), gt, 2)
 
 
 def test_crop_box_is_grown_to_lpips_minimum() -> None:

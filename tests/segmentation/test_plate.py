@@ -1,0 +1,107 @@
+"""The static-camera background plate and the prompted segmenter's use of it.
+
+A clip is a fixed textured backdrop with a disc ("person") moving across it; the masks given to
+the plate are the disc's true masks, grown and shifted like rendered meshes would be.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import torch
+
+from multiply.segmentation import PromptedSegmenter, Prompts
+from multiply.segmentation.base import mask_iou
+from multiply.segmentation.plate import BackgroundPlate, PlateConfig, cameras_static
+
+H, W, F, R = 96, 160, 8, 18
+
+
+def backdrop(seed: int = 0) -> np.ndarray:
+    """Noisy brick-like texture in reds and greys."""
+    rng = np.random.default_rng(seed)
+    img = rng.integers(90, 160, (H, W, 3)).astype(np.int32)
+    ys, xs = np.mgrid[0:H, 0:W]
+    img[..., 0] += 60 * (((xs // 12) + (ys // 6)) % 2)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def clip(seed: int = 0):
+    """Frames [F, H, W, 3] of a disc moving left to right over the backdrop, and its masks."""
+    rng = np.random.default_rng(seed + 1)
+    back = backdrop(seed)
+    ys, xs = np.mgrid[0:H, 0:W] + 0.5
+    frames, masks = [], []
+    for f in range(F):
+        cx = 25 + f * (W - 50) / (F - 1)
+        m = (xs - cx) ** 2 + (ys - H / 2) ** 2 < R**2
+        img = back.copy()
+        # The person: half blue, half coloured like the backdrop's bright bricks (GrabCut's weak spot).
+        tex = np.where((xs < cx)[..., None], [40, 60, 190], [200, 120, 120]) + rng.integers(-15, 15, (H, W, 3))
+        img[m] = np.clip(tex[m], 0, 255)
+        frames.append(img)
+        masks.append(m)
+    return np.stack(frames).astype(np.uint8), np.stack(masks), back
+
+
+def prompt_mask(m: np.ndarray) -> np.ndarray:
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))
+    return np.roll(cv2.dilate(m.astype(np.uint8), k).astype(bool), 3, axis=1)
+
+
+def test_plate_recovers_the_backdrop_where_it_was_ever_uncovered():
+    frames, masks, back = clip()
+    plate = BackgroundPlate.estimate(frames, np.stack([prompt_mask(m) for m in masks]), PlateConfig(exclude_px=2))
+    assert plate.known.mean() > 0.95  # the disc moved: nearly every pixel was uncovered somewhere
+    err = np.abs(plate.image - back.astype(np.float32)).max(-1)[plate.known]
+    assert np.median(err) == 0 and np.percentile(err, 99) < 1.0
+    diff = plate.difference(frames[3])
+    assert np.nanmedian(diff[masks[3]]) > 40  # the person stands out ...
+    assert np.nanmedian(diff[~masks[3] & plate.known]) < 1  # ... the backdrop does not
+    assert np.isnan(diff[~plate.known]).all()
+
+
+def test_pixels_never_uncovered_are_unknown():
+    frames, masks, _ = clip()
+    still = np.repeat(masks[:1], F, axis=0)  # the person never moves
+    frames_still = np.repeat(frames[:1], F, axis=0)
+    plate = BackgroundPlate.estimate(frames_still, still, PlateConfig(exclude_px=2, min_frames=3))
+    assert not plate.known[masks[0]].any()
+    assert np.isnan(plate.difference(frames_still[0])[masks[0]]).all()
+
+
+def test_a_moved_camera_gets_no_cue():
+    frames, masks, _ = clip()
+    people = np.stack([prompt_mask(m) for m in masks])
+    plate = BackgroundPlate.estimate(frames, people, PlateConfig(exclude_px=2))
+    assert plate.cue(frames[2], people[2]) is not None
+    shifted = np.roll(frames[2], 7, axis=1)  # the whole view panned by 7 px
+    assert plate.residual(shifted, np.roll(people[2], 7, axis=1)) > plate.config.max_residual
+    assert plate.cue(shifted, np.roll(people[2], 7, axis=1)) is None
+
+
+def test_cameras_static():
+    K = torch.eye(3).expand(4, 3, 3).clone()
+    R = torch.eye(3).expand(4, 3, 3).clone()
+    t = torch.zeros(4, 3)
+    assert cameras_static(K, R, t)
+    t[2, 0] = 0.01
+    assert not cameras_static(K, R, t)
+
+
+def test_plate_cue_lifts_a_person_coloured_like_the_backdrop():
+    frames, masks, _ = clip()
+    people = np.stack([prompt_mask(m) for m in masks])
+    plate = BackgroundPlate.estimate(frames, people, PlateConfig(exclude_px=2))
+    f = 4
+    prompts = dict(mask=people[f])
+    without = PromptedSegmenter().segment(frames[f], Prompts(**prompts)).mask
+    cue = plate.cue(frames[f], people[f])
+    with_plate = PromptedSegmenter().segment(frames[f], Prompts(**prompts, plate_diff=cue)).mask
+    before, after = mask_iou(without, masks[f]), mask_iou(with_plate, masks[f])
+    assert before < 0.7 and after > 0.95, (before, after)  # GrabCut alone keeps only the blue half
+    # Hard prompts still win: an exclude region stays background whatever the plate says.
+    ex = np.zeros((H, W), bool)
+    ex[:, : int(masks[f].nonzero()[1].mean())] = True
+    out = PromptedSegmenter().segment(frames[f], Prompts(**prompts, plate_diff=cue, exclude=ex)).mask
+    assert not (out & ex).any()
