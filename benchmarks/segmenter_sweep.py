@@ -10,7 +10,10 @@ Prints the mean per-person IoU against the ground-truth instance masks of the pr
 and of the segmenter with the default and each ``--variant`` of :class:`PromptedConfig`.
 
     python benchmarks/segmenter_sweep.py --scene /work/bench/2p_hug_static_32f_256px \\
-        --recon RUN_DIR [--variant erode=0] [--variant erode=0,core=0.03] [--every 2]
+        --recon RUN_DIR [--variant erode=0] [--variant erode=0,core=0.03] [--every 2] [--plate]
+
+``--plate`` repeats every setting with the static camera's background-plate cue
+(:mod:`multiply.segmentation.plate`), the plate estimated from the run's mesh masks.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from PIL import Image
 
 from multiply.evaluation.loaders import load_cameras
 from multiply.segmentation import make_segmenter, segment_people
+from multiply.segmentation.plate import BackgroundPlate
 from multiply.segmentation.prompted import PromptedConfig
 from multiply.training.prompting import iou, prompts_for_frame
 
@@ -45,6 +49,8 @@ def main() -> None:
     ap.add_argument("--variant", action="append", default=[])
     ap.add_argument("--gt-keypoints", action="store_true", help="point prompts from the gt 2D keypoints")
     ap.add_argument("--every", type=int, default=2, help="use every n-th optimised frame")
+    ap.add_argument("--plate", action="store_true",
+                    help="also run every setting with the background-plate cue (plate from the run's mesh masks)")
     args = ap.parse_args()
 
     poses = np.load(args.recon / "poses.npz")
@@ -54,8 +60,15 @@ def main() -> None:
     P = poses["shape"].shape[0]
     rows: dict[str, dict | None] = {"mesh prompt itself": None, "default": {}}
     rows.update({v: parse_variant(v) for v in args.variant})
+    plate = None
+    if args.plate:
+        images = np.stack([np.array(Image.open(args.scene / "gt" / "images" / f"{f:04d}.png").convert("RGB")) for f in frame_ids])
+        people = np.stack([np.array(Image.open(args.recon / "masks" / f"{f:04d}.png")) > 0 for f in frame_ids])
+        plate = BackgroundPlate.estimate(images, people)
+        rows.update({f"{name} + plate": v for name, v in list(rows.items()) if v is not None})
     for name, overrides in rows.items():
         segmenter = None if overrides is None else make_segmenter("prompted", **overrides)
+        use_plate = name.endswith(" + plate")
         scores, t0 = [], time.perf_counter()
         for i in range(0, len(frame_ids), args.every):
             f = frame_ids[i]
@@ -71,7 +84,8 @@ def main() -> None:
                 else:
                     uv, _ = cams[i].project(torch.as_tensor(poses["keypoints"][i], dtype=torch.float32))
                     kp = uv.numpy()
-                masks, _ = segment_people(segmenter, image, prompts_for_frame(mesh, kp, None, 2), key=f)
+                cue = plate.cue(image, mesh.any(0)) if use_plate else None
+                masks, _ = segment_people(segmenter, image, prompts_for_frame(mesh, kp, None, 2, cue), key=f)
             scores += [iou(masks[p], gt == p + 1) for p in range(P)]
         print(f"{name:<24} IoU vs gt {np.mean(scores):.3f}   ({time.perf_counter() - t0:.0f} s, {len(scores)} person-frames)")
 
