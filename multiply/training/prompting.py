@@ -36,6 +36,9 @@ class PromptingConfig:
     learned_after: float = 0.2  # fraction of training after which prompts use the learned meshes
     extract: ExtractConfig = field(default_factory=lambda: ExtractConfig(coarse=24, fine=64))
     keypoint_margin: int = 2  # px a keypoint must lie inside its own mask to be a positive point
+    # A frame whose confidence reaches this is reliable even below the median (None: the
+    # median alone, as in the paper), so good masks everywhere freeze no frame's fields.
+    reliable_iou: float | None = None
     # Static cameras: a background plate from the frames' uncovered pixels as a segmenter cue.
     plate: PlateConfig = field(default_factory=PlateConfig)
 
@@ -121,6 +124,14 @@ def prompts_for_frame(
     return prompts
 
 
+def confidence_threshold(confidence: list[float], reliable_iou: float | None = None) -> float:
+    """Frames at or above this are reliable: the median over frames (paper sec. 3.4), capped at
+    ``reliable_iou`` when given, so that when every frame's masks agree with its meshes that
+    well no frame is frozen."""
+    median = float(np.median(confidence))
+    return median if reliable_iou is None else min(median, reliable_iou)
+
+
 def refresh_masks(scene: LayeredScene, data: SceneData, segmenter, source: str, cfg: PromptingConfig, step: int) -> Refresh:
     """Re-segment every frame from the scene's current meshes; updates ``data.masks`` in place."""
     return segment_from_bodies(scene.bodies, scene.fields, data, segmenter, source, cfg, step, scene.surface_level())
@@ -159,6 +170,6 @@ def segment_from_bodies(
         masks, _ = segment_people(segmenter, images[f], prompts, depth=depths[f], key=f)
         data.masks[f] = torch.from_numpy(masks)
         conf.append(float(np.mean([iou(mesh_masks[f][p], masks[p]) for p in range(data.persons)])))
-    threshold = float(np.median(conf))
+    threshold = confidence_threshold(conf, cfg.reliable_iou)
     reliable = int(sum(c >= threshold for c in conf))
     return Refresh(step, source, conf, threshold, reliable, plate_frames)
