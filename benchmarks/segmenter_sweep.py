@@ -60,22 +60,20 @@ def main() -> None:
     P = poses["shape"].shape[0]
     rows: dict[str, dict | None] = {"mesh prompt itself": None, "default": {}}
     rows.update({v: parse_variant(v) for v in args.variant})
+    images = np.stack([np.array(Image.open(args.scene / "gt" / "images" / f"{f:04d}.png").convert("RGB")) for f in frame_ids])
+    gts = np.stack([np.array(Image.open(args.scene / "gt" / "masks" / f"{f:04d}.png")) for f in frame_ids])
+    ids = np.stack([np.array(Image.open(args.recon / "masks" / f"{f:04d}.png")) for f in frame_ids])
     plate = None
     if args.plate:
-        images = np.stack([np.array(Image.open(args.scene / "gt" / "images" / f"{f:04d}.png").convert("RGB")) for f in frame_ids])
-        people = np.stack([np.array(Image.open(args.recon / "masks" / f"{f:04d}.png")) > 0 for f in frame_ids])
-        plate = BackgroundPlate.estimate(images, people)
+        plate = BackgroundPlate.estimate(images, ids > 0)
         rows.update({f"{name} + plate": v for name, v in list(rows.items()) if v is not None})
     for name, overrides in rows.items():
         segmenter = None if overrides is None else make_segmenter("prompted", **overrides)
         use_plate = name.endswith(" + plate")
         scores, t0 = [], time.perf_counter()
         for i in range(0, len(frame_ids), args.every):
-            f = frame_ids[i]
-            image = np.array(Image.open(args.scene / "gt" / "images" / f"{f:04d}.png").convert("RGB"))
-            gt = np.array(Image.open(args.scene / "gt" / "masks" / f"{f:04d}.png"))
-            ids = np.array(Image.open(args.recon / "masks" / f"{f:04d}.png"))
-            mesh = np.stack([ids == p + 1 for p in range(P)])
+            f, image, gt = frame_ids[i], images[i], gts[i]
+            mesh = np.stack([ids[i] == p + 1 for p in range(P)])
             if segmenter is None:
                 masks = mesh
             else:

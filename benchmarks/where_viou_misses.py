@@ -2,7 +2,7 @@
 
 For each ground-truth person and evaluated frame the run's posed mesh and the true clothed
 mesh are voxelised on the evaluation's grid (1 cm, :func:`multiply.evaluation.geometry.occupancy`,
-the same as V-IoU). Every voxel occupied by one but not the other is an error voxel; it is
+the same grid as V-IoU). Every voxel occupied by one but not the other is an error voxel; it is
 classed by where its centre projects in the input camera:
 
 * ``outside``: outside every ground-truth silhouette (an error the input image shows);
@@ -32,7 +32,7 @@ import numpy as np
 import torch
 import trimesh
 
-from multiply.evaluation.geometry import occupancy
+from multiply.evaluation.geometry import occupancy, voxel_centres
 from multiply.evaluation.loaders import (
     SceneRecord,
     load_cameras,
@@ -59,11 +59,7 @@ def _raster(record: SceneRecord, frame: int, camera) -> Fragments:
 def voxel_split(gt: SceneRecord, run: SceneRecord, cameras, person: int, frame: int) -> dict[str, int]:
     """Error-voxel counts of one person and frame by class (see the module docstring)."""
     g, r = _mesh(gt, person, frame), _mesh(run, person, frame)
-    lo = np.minimum(g.bounds[0], r.bounds[0])
-    hi = np.maximum(g.bounds[1], r.bounds[1])
-    shape = np.maximum(np.ceil((hi - lo) / PITCH).astype(int), 1)
-    axes = [lo[i] + (np.arange(shape[i]) + 0.5) * PITCH for i in range(3)]
-    centres = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    centres = voxel_centres(r, g, PITCH)
     pred, true = occupancy(r, centres), occupancy(g, centres)
     cam = cameras[frame]
     uv, _ = cam.project(torch.from_numpy(centres).float())

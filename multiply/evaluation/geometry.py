@@ -196,19 +196,24 @@ def occupancy(mesh: trimesh.Trimesh, points: np.ndarray, n_rays: int = 5) -> np.
     return inside
 
 
+def voxel_centres(a: trimesh.Trimesh, b: trimesh.Trimesh, pitch: float = 0.01) -> np.ndarray:
+    """``[N, 3]`` centres of the voxel grid of edge ``pitch`` spanning both meshes' bounding boxes."""
+    lo = np.minimum(a.bounds[0], b.bounds[0])
+    hi = np.maximum(a.bounds[1], b.bounds[1])
+    shape = np.maximum(np.ceil((hi - lo) / pitch).astype(int), 1)
+    axes = [lo[i] + (np.arange(shape[i]) + 0.5) * pitch for i in range(3)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
 def v_iou(
     pred: trimesh.Trimesh, gt: trimesh.Trimesh, *, pitch: float = 0.01, n_rays: int = 5
 ) -> float:
     """Volumetric IoU of the two meshes on one voxel grid of edge ``pitch`` metres.
 
-    The grid spans the union of both bounding boxes; a voxel counts as occupied when its centre
-    is inside (:func:`occupancy`). Two empty occupancies give 1.0.
+    The grid spans the union of both bounding boxes (:func:`voxel_centres`); a voxel counts as
+    occupied when its centre is inside (:func:`occupancy`). Two empty occupancies give 1.0.
     """
-    lo = np.minimum(pred.bounds[0], gt.bounds[0])
-    hi = np.maximum(pred.bounds[1], gt.bounds[1])
-    shape = np.maximum(np.ceil((hi - lo) / pitch).astype(int), 1)
-    axes = [lo[i] + (np.arange(shape[i]) + 0.5) * pitch for i in range(3)]
-    centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    centres = voxel_centres(pred, gt, pitch)
     a = occupancy(pred, centres, n_rays)
     b = occupancy(gt, centres, n_rays)
     union = np.count_nonzero(a | b)

@@ -53,9 +53,7 @@ class BackgroundPlate:
     def estimate(cls, images: np.ndarray, people: np.ndarray, config: PlateConfig | None = None) -> BackgroundPlate:
         """Plate from ``images`` [F, H, W, 3] uint8 and the union of people's masks [F, H, W] bool."""
         cfg = config or PlateConfig()
-        k = 2 * cfg.exclude_px + 1
-        kernel = np.ones((k, k), np.uint8)
-        free = np.stack([~cv2.dilate(m.astype(np.uint8), kernel).astype(bool) for m in people])
+        free = np.stack([_uncovered(m, cfg.exclude_px) for m in people])
         known = free.sum(0) >= cfg.min_frames
         stack = np.where(free[..., None], images.astype(np.float32), np.nan)
         with warnings.catch_warnings():
@@ -69,19 +67,25 @@ class BackgroundPlate:
         diff = np.abs(image.astype(np.float32) - self.image).max(-1)
         return np.where(self.known, diff, np.nan).astype(np.float32)
 
-    def residual(self, image: np.ndarray, people: np.ndarray) -> float:
-        """Median difference over this frame's known pixels outside the grown ``people`` mask."""
-        k = 2 * self.config.exclude_px + 1
-        free = ~cv2.dilate(people.astype(np.uint8), np.ones((k, k), np.uint8)).astype(bool) & self.known
+    def residual(self, image: np.ndarray, people: np.ndarray, diff: np.ndarray | None = None) -> float:
+        """Median difference over this frame's known pixels outside the grown ``people`` mask
+        (``diff``: this frame's :meth:`difference`, when already computed)."""
+        free = _uncovered(people, self.config.exclude_px) & self.known
         if not free.any():
             return float("inf")
-        return float(np.median(self.difference(image)[free]))
+        diff = self.difference(image) if diff is None else diff
+        return float(np.median(diff[free]))
 
     def cue(self, image: np.ndarray, people: np.ndarray) -> np.ndarray | None:
         """The difference map for a segmenter prompt, or None when this frame disagrees with the plate."""
-        if self.residual(image, people) > self.config.max_residual:
-            return None
-        return self.difference(image)
+        diff = self.difference(image)
+        return None if self.residual(image, people, diff) > self.config.max_residual else diff
+
+
+def _uncovered(people: np.ndarray, grow_px: int) -> np.ndarray:
+    """[H, W] bool: pixels outside the ``people`` mask grown by ``grow_px`` (a square kernel)."""
+    k = 2 * grow_px + 1
+    return ~cv2.dilate(people.astype(np.uint8), np.ones((k, k), np.uint8)).astype(bool)
 
 
 def cameras_static(K: torch.Tensor, R: torch.Tensor, t: torch.Tensor, atol: float = 1e-6) -> bool:

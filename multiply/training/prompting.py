@@ -148,26 +148,25 @@ def segment_from_bodies(
     meshes = frame_meshes(bodies, fields, source, cfg.extract, level)
     with torch.no_grad():
         keypoints = bodies.posed_all().keypoints.reshape(data.frames, data.persons, -1, 3).cpu()
-    mesh_masks, depths = [], []
+    mesh_masks = []  # all frames first: the background plate needs every frame's people
     for f in range(data.frames):
-        cam = data.cameras[f]
-        verts = [m[0] for m in meshes[f]]
-        faces = [m[1] for m in meshes[f]]
-        inst = rasterize(verts, faces, cam).instance.numpy()
+        verts, faces = zip(*meshes[f], strict=True)
+        inst = rasterize(list(verts), list(faces), data.cameras[f]).instance.numpy()
         mesh_masks.append(np.stack([inst == p for p in range(data.persons)]))
-        depths.append(np.stack([rasterize([v], [fc], cam).depth.numpy() for v, fc in zip(verts, faces, strict=True)]))
     images = data.images.numpy()
     plate = None
     if cfg.plate.enabled and cameras_static(data.cameras.K, data.cameras.R, data.cameras.t):
         plate = BackgroundPlate.estimate(images, np.stack([m.any(0) for m in mesh_masks]), cfg.plate)
     conf, plate_frames = [], 0
     for f in range(data.frames):
-        uv, _ = data.cameras[f].project(keypoints[f])
+        cam = data.cameras[f]
+        depth = np.stack([rasterize([v], [fc], cam).depth.numpy() for v, fc in meshes[f]])
+        uv, _ = cam.project(keypoints[f])
         prior = None if data.mask_prior is None else data.mask_prior[f].numpy()
         cue = None if plate is None else plate.cue(images[f], mesh_masks[f].any(0))
         plate_frames += cue is not None
         prompts = prompts_for_frame(mesh_masks[f], uv.numpy(), prior, cfg.keypoint_margin, cue)
-        masks, _ = segment_people(segmenter, images[f], prompts, depth=depths[f], key=f)
+        masks, _ = segment_people(segmenter, images[f], prompts, depth=depth, key=f)
         data.masks[f] = torch.from_numpy(masks)
         conf.append(float(np.mean([iou(mesh_masks[f][p], masks[p]) for p in range(data.persons)])))
     threshold = confidence_threshold(conf, cfg.reliable_iou)
