@@ -58,7 +58,7 @@ SUITES["ablation-seeds"] = [replace(c, run_seed=s) for s in SEEDS for c in SUITE
 SUITES["all"] = SUITES["engine"] + SUITES["ablation"] + SUITES["ablation-seeds"]
 
 METRICS = ("v_iou", "chamfer_cm", "p2s_cm", "nc", "psnr", "ssim", "lpips", "mpjpe_mm", "mve_mm", "cd_mm", "pcdr",
-           "interpenetration_l", "seg_iou")
+           "interpenetration_l", "seg_iou", "mesh_seg_iou")
 
 
 def run_case(case: Case, work: Path) -> list[dict]:
@@ -136,7 +136,7 @@ def _fmt(value) -> str:
     return str(value)
 
 
-SEED_METRICS = ("v_iou", "chamfer_cm", "p2s_cm", "nc", "psnr", "mpjpe_mm", "interpenetration_l", "seg_iou")
+SEED_METRICS = ("v_iou", "chamfer_cm", "p2s_cm", "nc", "psnr", "mpjpe_mm", "interpenetration_l", "seg_iou", "mesh_seg_iou")
 LOWER_IS_BETTER = {"chamfer_cm", "p2s_cm", "mpjpe_mm", "interpenetration_l"}
 
 

@@ -222,7 +222,13 @@ def _optimise_and_export(data, person_ids, preset, opts, device, out_dir, report
     export.write_scene(out_dir, people, data)
     export.write_poses(out_dir, scene, person_ids, data.frame_ids)
     export.write_cameras(out_dir, data)
-    export.write_masks(out_dir, people, data)
+    export.write_masks(out_dir, people, data, "mesh_masks")
+    final = _final_segmentation(scene, people, data, preset, opts, result.steps)
+    if final is None:
+        export.write_masks(out_dir, people, data)
+    else:
+        trainer.refreshes.append(final)
+        export.write_instance_masks(out_dir, data.masks, data.frame_ids)
     rendered = export.write_renders(out_dir, scene, data, preset.render_frames)
     timings["export"] = time.perf_counter() - t0
     report("export", 1.0)
@@ -359,6 +365,33 @@ def _fit_bodies(
     np.savez(path, shape=res.init.shape.numpy(), pose=res.init.pose.numpy(), translation=res.init.translation.numpy(),
              summary=json.dumps(summary))
     return summary
+
+
+def _final_segmentation(scene, people, data, preset, opts: ReconstructOptions, step: int):
+    """The run's instance masks: the segmenter prompted once more, by the exported meshes.
+
+    These are the paper's masks "from SAM after convergence" (sec. 4, instance segmentation):
+    the last refresh during training was prompted by coarser meshes from earlier steps. The
+    masks replace ``data.masks``; returns the :class:`Refresh`, or None when the run does not
+    re-prompt (ground-truth masks, or prompting off), whose masks are then the mesh masks.
+    A person whose mesh came out empty is prompted by its posed body.
+    """
+    if not _uses_segmenter(opts) or not opts.prompting:
+        return None
+    from multiply.segmentation import make_segmenter
+    from multiply.training.prompting import segment_from_meshes
+
+    with torch.no_grad():
+        posed = scene.bodies.posed_all()
+    F, P = data.frames, data.persons
+    body_v, body_f = posed.vertices.reshape(F, P, -1, 3).cpu(), scene.bodies.body.faces.cpu()
+    meshes = [
+        [(torch.from_numpy(p.posed[f]).float(), torch.from_numpy(p.faces).long()) if len(p.faces) else (body_v[f, i], body_f)
+         for i, p in enumerate(people)]
+        for f in range(F)
+    ]
+    keypoints = posed.keypoints.reshape(F, P, -1, 3).cpu()
+    return segment_from_meshes(meshes, keypoints, data, make_segmenter(opts.segmenter), "final", preset.prompting, step)
 
 
 def _register_prompting(trainer, scene, data, preset, opts: ReconstructOptions) -> None:

@@ -77,6 +77,8 @@ class SceneRecord:
     keypoints: np.ndarray | None  # [T, P, 17, 3] world COCO-17
     meshes: list[PersonMeshes | None]  # per person; None where the person has no mesh file
     masks_dir: Path | None
+    # Reconstructions: the rasterised meshes' instance ids (mesh_masks/), when the run wrote them.
+    mesh_masks_dir: Path | None = None
     novel_dir: Path | None = None  # ground truth only: the sibling novel-camera directory
     # Reconstructions: their own cameras (cameras.json, keyed by frame id), or None (the gt's world).
     cameras: dict[int, Camera] | None = None
@@ -234,6 +236,7 @@ def load_reconstruction_record(out_dir: Path) -> SceneRecord:
         shape=poses.get("shape"), pose=poses.get("pose"), translation=poses.get("translation"),
         joints=poses.get("joints"), keypoints=poses.get("keypoints"), meshes=meshes,
         masks_dir=out_dir / "masks" if (out_dir / "masks").is_dir() else None,
+        mesh_masks_dir=out_dir / "mesh_masks" if (out_dir / "mesh_masks").is_dir() else None,
         cameras=cameras, ids_from_gt=ids_from_gt,
     )
 

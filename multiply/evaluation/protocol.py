@@ -10,6 +10,7 @@ computes every metric of :mod:`multiply.evaluation` per person and frame. The fu
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import sys
 from functools import lru_cache
@@ -480,6 +481,15 @@ def _segmentation(pred: SceneRecord, gt: SceneRecord, g: int, p: int | None, fra
     return scores, (f"predicted masks missing for frames {missing} (scored as empty)" if missing else None)
 
 
+def _mesh_seg_iou(pred: SceneRecord, gt: SceneRecord, match, frames) -> float | None:
+    """Mean IoU of the rasterised meshes' masks (``mesh_masks/``): what the geometry alone
+    explains, beside ``seg_iou`` of the run's instance masks (the segmenter's, when it segments)."""
+    if pred.mesh_masks_dir is None:
+        return None
+    meshes = dataclasses.replace(pred, masks_dir=pred.mesh_masks_dir)
+    return _mean([s for g, p in enumerate(match) for s in _segmentation(meshes, gt, g, p, frames)[0]["seg_iou"]])
+
+
 # ----------------------------------------------------------------------------- driver
 
 
@@ -567,6 +577,9 @@ def _evaluate(recon_dir: Path, gt_dir: Path, max_frames: int) -> dict:
     for k in (*GEOMETRY, "mpjpe_mm", *SEGMENTATION):
         result[k] = _mean(pooled[k])
     result.update(mve_mm=scene_mve, cd_mm=scene_cd, pcdr=scene_pcdr)
+    result["mesh_seg_iou"] = _mesh_seg_iou(pred, gt, match, frames)
+    if result["mesh_seg_iou"] is None:
+        notes["mesh_seg_iou"] = "the reconstruction has no mesh_masks/ directory"
     result["cd_gt_mm"] = scene_cd_gt  # the same pairs measured on the gt bodies: CD's floor
     result["interpenetration_l"] = _interpenetration(pred, frames)
     result["interpenetration_gt_l"] = _interpenetration(gt, frames)  # clothed gt surfaces: the floor

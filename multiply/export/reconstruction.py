@@ -3,7 +3,9 @@
 Layout under the output directory (see docs/outputs.md):
 ``people/<id>/canonical.glb``, ``people/<id>/posed.npz`` (faces, per-frame vertices, colours),
 ``people/<id>/posed/<frame>.glb`` (on request), ``scene.glb``, ``poses.npz``,
-``masks/<frame>.png`` (instance ids, 0 background, p+1 person p) and ``renders/<frame>.png``.
+``mesh_masks/<frame>.png`` (instance ids of the rasterised meshes, 0 background, p+1 person
+p), ``masks/<frame>.png`` (the run's instance masks: the segmenter's, prompted by the exported
+meshes, when the run segments; otherwise the mesh masks) and ``renders/<frame>.png``.
 """
 
 from __future__ import annotations
@@ -119,8 +121,9 @@ def write_poses(out: Path, scene: LayeredScene, person_ids: list[str], frame_ids
     )
 
 
-def write_masks(out: Path, people: list[PersonMesh], data: SceneData) -> np.ndarray:
-    """Rasterise the posed meshes of every frame into instance-id PNGs; returns [F, H, W] ids."""
+def write_masks(out: Path, people: list[PersonMesh], data: SceneData, folder: str = "masks") -> np.ndarray:
+    """Rasterise the posed meshes of every frame into instance-id PNGs under ``folder``;
+    returns [F, H, W] ids."""
     ids = np.zeros((data.frames, data.height, data.width), dtype=np.uint8)
     valid = [p for p in people if len(p.faces)]
     for i, f in enumerate(data.frame_ids):
@@ -131,7 +134,19 @@ def write_masks(out: Path, people: list[PersonMesh], data: SceneData) -> np.ndar
             inst = frags.instance.numpy()
             index = np.array([people.index(p) for p in valid])
             ids[i] = np.where(inst >= 0, index[np.clip(inst, 0, None)] + 1, 0)
-        write_png(out / "masks" / f"{f:04d}.png", ids[i])
+        write_png(out / folder / f"{f:04d}.png", ids[i])
+    return ids
+
+
+def write_instance_masks(out: Path, masks: torch.Tensor, frame_ids: list[int], folder: str = "masks") -> np.ndarray:
+    """Per-person masks [F, P, H, W] bool as instance-id PNGs (p + 1; the first person wins a
+    pixel two masks claim); returns [F, H, W] ids."""
+    m = masks.cpu().numpy().astype(bool)
+    ids = np.zeros(m.shape[:1] + m.shape[2:], dtype=np.uint8)
+    for p in range(m.shape[1] - 1, -1, -1):
+        ids[m[:, p]] = p + 1
+    for i, f in enumerate(frame_ids):
+        write_png(out / folder / f"{f:04d}.png", ids[i])
     return ids
 
 

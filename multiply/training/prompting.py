@@ -48,7 +48,7 @@ class Refresh:
     """One re-prompting round."""
 
     step: int
-    source: str  # "body" or "learned"
+    source: str  # "body", "learned", or "final" (prompted by the exported meshes, after training)
     confidence: list[float]  # per frame
     threshold: float
     reliable: int
@@ -148,6 +148,15 @@ def segment_from_bodies(
     meshes = frame_meshes(bodies, fields, source, cfg.extract, level)
     with torch.no_grad():
         keypoints = bodies.posed_all().keypoints.reshape(data.frames, data.persons, -1, 3).cpu()
+    return segment_from_meshes(meshes, keypoints, data, segmenter, source, cfg, step)
+
+
+def segment_from_meshes(
+    meshes: list[list[tuple[torch.Tensor, torch.Tensor]]], keypoints: torch.Tensor, data: SceneData, segmenter,
+    source: str, cfg: PromptingConfig, step: int,
+) -> Refresh:
+    """Prompt the segmenter with per-frame, per-person posed ``meshes`` (vertices, faces) and
+    the bodies' world ``keypoints`` [F, P, K, 3]; ``data.masks`` is replaced by its masks."""
     mesh_masks = []  # all frames first: the background plate needs every frame's people
     for f in range(data.frames):
         verts, faces = zip(*meshes[f], strict=True)

@@ -63,6 +63,12 @@ def test_outputs_and_glb_validity(recon: Path) -> None:
     poses = np.load(recon / "poses.npz")
     assert poses["pose"].shape[:2] == (4, 2)
     assert len(list((recon / "masks").glob("*.png"))) == 4
+    # Ground-truth masks are never re-segmented: the run's masks are its meshes' masks.
+    from PIL import Image
+
+    for png in sorted((recon / "mesh_masks").glob("*.png")):
+        assert np.array_equal(np.asarray(Image.open(png)), np.asarray(Image.open(recon / "masks" / png.name)))
+    assert len(list((recon / "mesh_masks").glob("*.png"))) == 4
 
 
 @pytest.mark.slow
@@ -156,3 +162,9 @@ def test_segmented_initial_masks_use_the_blazepose_prior(scene: Path, tmp_path: 
 
     ids = [np.asarray(Image.open(p)) for p in sorted((out / "masks").glob("*.png"))]
     assert len(ids) == 4 and all({1, 2} <= set(np.unique(m)) for m in ids)
+    # The run's masks are the segmenter's, prompted once more by the exported meshes.
+    final = report["confidence"][-1]
+    assert final["source"] == "final" and final["step"] == report["steps"], final
+    assert final["plate_frames"] == 4 and all(0.5 < c <= 1.0 for c in final["confidence"]), final
+    mesh_ids = [np.asarray(Image.open(p)) for p in sorted((out / "mesh_masks").glob("*.png"))]
+    assert len(mesh_ids) == 4 and any(not np.array_equal(a, b) for a, b in zip(ids, mesh_ids, strict=True))

@@ -223,6 +223,22 @@ def test_copied_reconstruction_is_perfect_too(scene: Path, tmp_path: Path) -> No
     assert r["psnr"] > 40 and r["ssim"] > 0.98
 
 
+def test_mesh_masks_are_scored_beside_the_instance_masks(scene: Path, tmp_path: Path) -> None:
+    """``mesh_seg_iou`` scores ``mesh_masks/`` (the rasterised meshes) and leaves ``seg_iou`` to
+    ``masks/``; without the directory it is null with a note."""
+    out = as_reconstruction(scene / "gt", tmp_path / "recon")
+    r = evaluate(out, scene / "gt", max_frames=2)
+    assert r["mesh_seg_iou"] is None and "mesh_masks" in r["notes"]["mesh_seg_iou"]
+    (out / "mesh_masks").mkdir()
+    for png in sorted((out / "masks").glob("*.png")):
+        ids = np.asarray(Image.open(png))
+        write_png(out / "mesh_masks" / png.name, np.roll(ids, 6, axis=1))  # meshes 6 px off
+    r = evaluate(out, scene / "gt", max_frames=2)
+    _check_contract(r)
+    assert r["seg_iou"] == 1.0
+    assert 0.0 < r["mesh_seg_iou"] < 0.9, r["mesh_seg_iou"]
+
+
 def test_meshes_pushed_out_2cm(scene: Path, tmp_path: Path) -> None:
     out = as_reconstruction(scene / "gt", tmp_path / "out", vertices=_offset_normals(0.02))
     r = evaluate(out, scene / "gt", max_frames=1)
