@@ -374,24 +374,14 @@ def _final_segmentation(scene, people, data, preset, opts: ReconstructOptions, s
     the last refresh during training was prompted by coarser meshes from earlier steps. The
     masks replace ``data.masks``; returns the :class:`Refresh`, or None when the run does not
     re-prompt (ground-truth masks, or prompting off), whose masks are then the mesh masks.
-    A person whose mesh came out empty is prompted by its posed body.
     """
     if not _uses_segmenter(opts) or not opts.prompting:
         return None
     from multiply.segmentation import make_segmenter
-    from multiply.training.prompting import segment_from_meshes
+    from multiply.training.prompting import segment_exported
 
-    with torch.no_grad():
-        posed = scene.bodies.posed_all()
-    F, P = data.frames, data.persons
-    body_v, body_f = posed.vertices.reshape(F, P, -1, 3).cpu(), scene.bodies.body.faces.cpu()
-    meshes = [
-        [(torch.from_numpy(p.posed[f]).float(), torch.from_numpy(p.faces).long()) if len(p.faces) else (body_v[f, i], body_f)
-         for i, p in enumerate(people)]
-        for f in range(F)
-    ]
-    keypoints = posed.keypoints.reshape(F, P, -1, 3).cpu()
-    return segment_from_meshes(meshes, keypoints, data, make_segmenter(opts.segmenter), "final", preset.prompting, step)
+    meshes = [(p.posed, p.faces) for p in people]
+    return segment_exported(scene.bodies, meshes, data, make_segmenter(opts.segmenter), preset.prompting, step)
 
 
 def _register_prompting(trainer, scene, data, preset, opts: ReconstructOptions) -> None:

@@ -151,6 +151,26 @@ def segment_from_bodies(
     return segment_from_meshes(meshes, keypoints, data, segmenter, source, cfg, step)
 
 
+def segment_exported(
+    bodies: BodyParams, meshes: list[tuple[np.ndarray, np.ndarray]], data: SceneData, segmenter,
+    cfg: PromptingConfig, step: int,
+) -> Refresh:
+    """The final round (source "final"): prompts from exported meshes, per person (posed
+    vertices [F, V, 3] world, faces [Fc, 3]); a person whose mesh came out empty is prompted by
+    its posed body instead."""
+    with torch.no_grad():
+        posed = bodies.posed_all()
+    F, P = data.frames, data.persons
+    body_v, body_f = posed.vertices.reshape(F, P, -1, 3).cpu(), bodies.body.faces.cpu()
+    per_frame = [
+        [(torch.from_numpy(v[f]).float(), torch.from_numpy(fc).long()) if len(fc) else (body_v[f, p], body_f)
+         for p, (v, fc) in enumerate(meshes)]
+        for f in range(F)
+    ]
+    keypoints = posed.keypoints.reshape(F, P, -1, 3).cpu()
+    return segment_from_meshes(per_frame, keypoints, data, segmenter, "final", cfg, step)
+
+
 def segment_from_meshes(
     meshes: list[list[tuple[torch.Tensor, torch.Tensor]]], keypoints: torch.Tensor, data: SceneData, segmenter,
     source: str, cfg: PromptingConfig, step: int,
