@@ -222,10 +222,10 @@ def _optimise_and_export(data, person_ids, preset, opts, device, out_dir, report
     export.write_scene(out_dir, people, data)
     export.write_poses(out_dir, scene, person_ids, data.frame_ids)
     export.write_cameras(out_dir, data)
-    export.write_masks(out_dir, people, data, "mesh_masks")
+    mesh_ids = export.write_masks(out_dir, people, data, "mesh_masks")
     final = _final_segmentation(scene, people, data, preset, opts, result.steps)
-    if final is None:
-        export.write_masks(out_dir, people, data)
+    if final is None:  # the run's masks are its meshes': written again, not rasterised again
+        export.write_ids(out_dir, mesh_ids, data.frame_ids, "masks")
     else:
         trainer.refreshes.append(final)
         export.write_instance_masks(out_dir, data.masks, data.frame_ids)

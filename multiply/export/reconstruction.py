@@ -126,7 +126,7 @@ def write_masks(out: Path, people: list[PersonMesh], data: SceneData, folder: st
     returns [F, H, W] ids."""
     ids = np.zeros((data.frames, data.height, data.width), dtype=np.uint8)
     valid = [p for p in people if len(p.faces)]
-    for i, f in enumerate(data.frame_ids):
+    for i in range(data.frames):
         verts = [torch.from_numpy(p.posed[i]).float() for p in valid]
         faces = [torch.from_numpy(p.faces).long() for p in valid]
         frags = rasterize(verts, faces, data.cameras[i]) if valid else None
@@ -134,7 +134,7 @@ def write_masks(out: Path, people: list[PersonMesh], data: SceneData, folder: st
             inst = frags.instance.numpy()
             index = np.array([people.index(p) for p in valid])
             ids[i] = np.where(inst >= 0, index[np.clip(inst, 0, None)] + 1, 0)
-        write_png(out / folder / f"{f:04d}.png", ids[i])
+    write_ids(out, ids, data.frame_ids, folder)
     return ids
 
 
@@ -145,9 +145,14 @@ def write_instance_masks(out: Path, masks: torch.Tensor, frame_ids: list[int], f
     ids = np.zeros(m.shape[:1] + m.shape[2:], dtype=np.uint8)
     for p in range(m.shape[1] - 1, -1, -1):
         ids[m[:, p]] = p + 1
+    write_ids(out, ids, frame_ids, folder)
+    return ids
+
+
+def write_ids(out: Path, ids: np.ndarray, frame_ids: list[int], folder: str) -> None:
+    """Instance-id images [F, H, W] uint8 as ``folder/<frame>.png``."""
     for i, f in enumerate(frame_ids):
         write_png(out / folder / f"{f:04d}.png", ids[i])
-    return ids
 
 
 @torch.no_grad()
