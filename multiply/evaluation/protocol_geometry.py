@@ -1,0 +1,88 @@
+"""Per-person geometry of the evaluation protocol: V-IoU, Chamfer, P2S and normal consistency.
+
+Both meshes of a person are moved into each evaluated frame's gt camera and scored there
+(primary) and after centroid alignment. Split out of :mod:`multiply.evaluation.protocol`, which
+calls :func:`_geometry_person` per matched person and pools the values.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from multiply.evaluation.geometry import (
+    align_centroid,
+    chamfer_cm,
+    normal_consistency,
+    point_to_surface_distance,
+    sample_surface,
+    v_iou,
+)
+from multiply.evaluation.loaders import SceneRecord
+from multiply.evaluation.protocol_common import (
+    CHAMFER_SAMPLES,
+    GEOMETRY,
+    P2S_MAX_EDGE,
+    P2S_SAMPLES,
+    VIOU_PITCH,
+)
+from multiply.rendering.camera import Camera
+
+# ----------------------------------------------------------------------------- geometry
+
+
+def _camera_mesh(vertices: np.ndarray, faces: np.ndarray, cam: Camera) -> trimesh.Trimesh:
+    R, t = cam.R.double().numpy(), cam.t.double().numpy()
+    return trimesh.Trimesh(np.asarray(vertices, np.float64) @ R.T + t, faces, process=False)
+
+
+def _p2s_cm(pred: trimesh.Trimesh, gt_fine: trimesh.Trimesh) -> float:
+    """:func:`geometry.p2s_cm` with ``P2S_SAMPLES`` samples, against a subdivided gt mesh.
+
+    Splitting gt faces at edge midpoints leaves the surface (the set of points) unchanged, so
+    the exact distances are the same; smaller faces only make the KD-tree certificate succeed
+    sooner.
+    """
+    points, _ = sample_surface(pred, P2S_SAMPLES, 0)
+    return float(point_to_surface_distance(points, gt_fine).mean() * 100.0)
+
+
+def _geometry(pred: trimesh.Trimesh, gt: trimesh.Trimesh, gt_fine: trimesh.Trimesh) -> dict:
+    return {
+        "v_iou": v_iou(pred, gt, pitch=VIOU_PITCH),
+        "chamfer_cm": chamfer_cm(pred, gt, n=CHAMFER_SAMPLES),
+        "p2s_cm": _p2s_cm(pred, gt_fine),
+        "nc": normal_consistency(pred, gt, n=CHAMFER_SAMPLES),
+    }
+
+
+def _geometry_person(pred: SceneRecord, gt: SceneRecord, g: int, p: int | None, frames, cams):
+    """Per-frame primary and centroid-aligned geometry of gt person ``g``; (lists, note)."""
+    primary: dict[str, list] = {k: [] for k in GEOMETRY}
+    aligned: dict[str, list] = {k: [] for k in GEOMETRY}
+    gmesh = gt.meshes[g]
+    if p is None:
+        return primary, aligned, "person not reconstructed (no match)"
+    pmesh = pred.meshes[p]
+    if gmesh is None or gmesh.empty:
+        return primary, aligned, "no ground-truth mesh for this person"
+    if pmesh is None:
+        return primary, aligned, "no people/<id>/posed.npz for this person"
+    if pmesh.empty:
+        return primary, aligned, "the reconstructed mesh is empty"
+    missing = 0
+    for f in frames:
+        if not pmesh.has(f):
+            missing += 1
+            continue
+        cam = cams[f]
+        gm = _camera_mesh(gmesh.at(f), gmesh.faces, cam)
+        pm = _camera_mesh(pmesh.at(f), pmesh.faces, cam)
+        v, fc = trimesh.remesh.subdivide_to_size(gm.vertices, gm.faces, max_edge=P2S_MAX_EDGE)
+        fine = trimesh.Trimesh(v, fc, process=False)
+        for k, val in _geometry(pm, gm, fine).items():
+            primary[k].append(val)
+        for k, val in _geometry(align_centroid(pm, gm), gm, fine).items():
+            aligned[k].append(val)
+    note = f"posed mesh missing in {missing} evaluated frames" if missing == len(frames) else None
+    return primary, aligned, note
