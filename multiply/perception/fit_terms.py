@@ -185,6 +185,28 @@ def joint_limit_penalty(pose: Tensor, axes: dict[int, Tensor], twist_weight: flo
     return total
 
 
+def trunk_tilt(kp3d: Tensor, rho: float, knee_scale: float) -> Tensor:
+    """Robust squared angle [...] between the trunk (hip centre -> shoulder centre) and the leg
+    axis (ankle centre -> hip centre) of COCO-17 keypoints [..., 17, 3].
+
+    Geman-McClure of 2 (1 - cos), about the squared angle in radians: small tilts cost their
+    square, large ones at most ``rho``^2. The leg axis is the reference only (no gradient), and
+    it is only a reference for straight legs: the term is weighted by exp(-(bend / knee_scale)^2)
+    of the mean knee bend, so a crouching or sitting person is not pulled upright.
+    """
+    hips = kp3d[..., [11, 12], :].mean(-2)
+    trunk = kp3d[..., [5, 6], :].mean(-2) - hips
+    legs = (hips - kp3d[..., [15, 16], :].mean(-2)).detach()
+    cos = (trunk * legs).sum(-1) / (trunk.norm(dim=-1) * legs.norm(dim=-1)).clamp_min(1e-9)
+    with torch.no_grad():
+        thigh = kp3d[..., [13, 14], :] - kp3d[..., [11, 12], :]
+        shin = kp3d[..., [15, 16], :] - kp3d[..., [13, 14], :]
+        c = (thigh * shin).sum(-1) / (thigh.norm(dim=-1) * shin.norm(dim=-1)).clamp_min(1e-9)
+        bend = torch.acos(c.clamp(-1.0, 1.0)).mean(-1)
+        straight = torch.exp(-((bend / knee_scale) ** 2))
+    return straight * gmof(2 * (1 - cos), rho)
+
+
 def rotation_stack(root: Tensor, body_pose: Tensor) -> Tensor:
     """Root rotation matrices [..., 3, 3] + body axis-angle [..., J-1, 3] -> [..., J, 3, 3]."""
     return torch.cat([root[..., None, :, :], axis_angle_to_matrix(body_pose)], dim=-3)

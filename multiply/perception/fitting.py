@@ -63,6 +63,17 @@ class FitConfig:
     # Off by default: measured mixed on synthetic raw video (2p wave, root-relative MPJPE of
     # the two people 68.6 / 117.0 mm without, 74.5 / 110.2 with 1.0; end-to-end V-IoU 0.203 both).
     w_bones_3d: float = 0.0
+    # A standing or walking person's trunk (hip centre -> shoulder centre) is nearly parallel to
+    # their leg axis (ankle centre -> hip centre); `fit_terms.trunk_tilt`. From BlazePose's 2D
+    # keypoints the fit leaned the trunks 12-17 degrees towards the camera (truth 2-3 degrees;
+    # the hips flex to keep the legs on their keypoints). Measured on the synthetic 2p wave
+    # (512 px, true focal): root-relative MPJPE 68 / 118 -> 54 / 60 mm; end to end V-IoU
+    # 0.200 -> 0.287, centroid-aligned 0.403 -> 0.530. Robust (Geman-McClure), and faded by
+    # knee bend, so people crouching, sitting or bending over keep their pose. It trusts the
+    # legs: where they are fitted wrong the trunk follows them (docs/perception.md).
+    w_upright: float = 7.5
+    upright_scale: float = 0.2  # radians (11 degrees)
+    upright_knee_scale: float = 0.3  # radians; the term fades as the mean knee bend exceeds this
 
 
 @dataclass
@@ -259,6 +270,8 @@ def _losses(prob: _Problem, state: dict[str, Tensor], R0: Tensor, exact: bool = 
         loss = loss + cfg.w_temporal_pose * (body[1:] - body[:-1]).pow(2).sum((-1, -2)).mean()
         loss = loss + cfg.w_temporal_pose * (R[1:] - R[:-1]).pow(2).sum((-1, -2)).mean()
         loss = loss + cfg.w_temporal_translation * (t[1:] - t[:-1]).pow(2).sum(-1).mean()
+    if cfg.w_upright > 0:
+        loss = loss + cfg.w_upright * T.trunk_tilt(kp, cfg.upright_scale, cfg.upright_knee_scale).mean()
     h, ok = T.lowest_ankle_height(kp, prob.target[..., 2], state["normal"], state["offset"], cfg.keypoint_threshold)
     if ok.any():
         s2 = cfg.ground_scale**2

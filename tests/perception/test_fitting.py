@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 import torch
 
 from multiply.body.rotations import axis_angle_to_matrix
@@ -151,9 +152,38 @@ def test_world_landmarks_resolve_what_2d_keypoints_cannot(anny) -> None:
         cos = (bone_directions(got) * bone_directions(kp3)).sum(-1).clamp(-1, 1)
         return float(torch.rad2deg(torch.acos(cos))[:, 0].mean())  # degrees, the bent person
 
-    without = bone_error(FitConfig(iterations=150, w_bones_3d=0.0))
-    with_3d = bone_error(FitConfig(iterations=150, w_bones_3d=1.0))
+    # The upright prior (on by default) would hold this deliberately bent trunk back a little
+    # (6.8 degrees with both terms); the point here is what the landmarks alone add.
+    without = bone_error(FitConfig(iterations=150, w_bones_3d=0.0, w_upright=0.0))
+    with_3d = bone_error(FitConfig(iterations=150, w_bones_3d=1.0, w_upright=0.0))
     # Measured: 5.1 degrees mean bone error without, 3.8 with (exact keypoints; perspective
     # already says much here, real detections are where the term matters most).
     assert with_3d < 0.85 * without, (with_3d, without)
     assert with_3d < 5.0, with_3d
+
+
+def _coco_body(tilt: float, knee: float = 0.0) -> torch.Tensor:
+    """COCO-17 keypoints [17, 3] of a stick figure: legs along +Z (knees bent by ``knee`` rad,
+    shins swung back), trunk tilted by ``tilt`` rad about X."""
+    kp = torch.zeros(17, 3)
+    kp[[11, 12]] = torch.tensor([[-0.1, 0.0, 0.9], [0.1, 0.0, 0.9]])  # hips
+    kp[[13, 14]] = kp[[11, 12]] - torch.tensor([0.0, 0.0, 0.45])  # knees
+    kp[[15, 16]] = kp[[13, 14]] + torch.tensor([0.0, math.sin(knee), -math.cos(knee)]) * 0.45  # ankles
+    kp[[5, 6]] = kp[[11, 12]] + torch.tensor([0.0, -math.sin(tilt), math.cos(tilt)]) * 0.5  # shoulders
+    return kp
+
+
+def test_trunk_tilt_is_the_squared_angle_for_small_tilts_and_bounded_for_large() -> None:
+    rho = 0.2
+    assert float(T.trunk_tilt(_coco_body(0.0), rho, 0.3)) == pytest.approx(0.0, abs=1e-10)
+    assert float(T.trunk_tilt(_coco_body(0.02), rho, 0.3)) == pytest.approx(0.02**2, rel=0.02)  # its square
+    bent = [float(T.trunk_tilt(_coco_body(a), rho, 0.3)) for a in (0.5, 1.0, 1.5)]
+    assert all(b < rho**2 for b in bent) and bent[2] - bent[1] < 0.1 * rho**2  # bending over: nearly flat
+    kp = _coco_body(0.3).requires_grad_(True)
+    T.trunk_tilt(kp, rho, 0.3).backward()
+    assert kp.grad[[13, 14, 15, 16]].abs().max() == 0.0  # the legs are the reference only
+    assert kp.grad[[5, 6]].abs().max() > 0.0
+    # Bent knees swing the ankles back and tilt the leg axis: a crouch is not pulled upright.
+    straight, crouch = float(T.trunk_tilt(_coco_body(0.3), rho, 0.3)), float(T.trunk_tilt(_coco_body(0.3, knee=1.0), rho, 0.3))
+    assert crouch < 0.01 * straight
+
