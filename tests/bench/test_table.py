@@ -9,6 +9,7 @@ def _row(method: str, v_iou: float, note: str | None = None) -> dict:
     row = {"scene": "2p_hug", "method": method, "metrics": {k: None for k in METRICS}, "wall_s": 12.5,
            "peak_rss_mb": 900.0, "timings_s": {"optimise": 10.0}, "stage_seconds": {"joint": 9.0}}
     row["metrics"]["v_iou"] = v_iou
+    row["aligned"] = {"v_iou": v_iou + 0.1, "mpjpe_mm": 42.0}
     if note:
         row["note"] = note
     return row
@@ -22,6 +23,8 @@ def test_table_has_every_row_metric_and_note():
     assert any(line.startswith("| 2p_hug | initial bodies | 0.432 |") for line in lines)
     assert any(line.startswith("| 2p_hug | (a) engine (older engine) | 0.725 |") for line in lines)
     assert "optimise 10, joint 9" in table
+    assert "v_iou aligned | mpjpe_mm aligned | wall s" in header
+    assert any(line.endswith("| 0.532 | 42.0 | 12.5 | 900.0 |") for line in lines)  # aligned cells, then time
 
 
 def test_seed_tables_give_mean_sd_and_paired_changes():
