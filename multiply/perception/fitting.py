@@ -65,9 +65,9 @@ class FitConfig:
     w_bones_3d: float = 0.0
     # A standing or walking person's trunk (hip centre -> shoulder centre) is nearly parallel to
     # their leg axis (ankle centre -> hip centre); `fit_terms.trunk_tilt`. From BlazePose's 2D
-    # keypoints the fit leaned the trunks 12-17 degrees towards the camera (truth 2-3 degrees;
+    # keypoints the fit leaned the trunks 12-17 degrees in depth (truth: within 3 degrees;
     # the hips flex to keep the legs on their keypoints). Measured on the synthetic 2p wave
-    # (512 px, true focal): root-relative MPJPE 68 / 118 -> 54 / 60 mm; end to end V-IoU
+    # (512 px, true focal): root-relative MPJPE 68 / 118 -> 54 / 61 mm; end to end V-IoU
     # 0.200 -> 0.287, centroid-aligned 0.403 -> 0.530. Robust (Geman-McClure), and faded by
     # knee bend, so people crouching, sitting or bending over keep their pose. It trusts the
     # legs: where they are fitted wrong the trunk follows them (docs/perception.md).
