@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from multiply.evaluation import protocol
+from multiply.evaluation import protocol, protocol_views
 from multiply.evaluation.baseline import write_initial_bodies
 from multiply.evaluation.loaders import load_cameras, load_record, read_image, read_mask
 from multiply.rendering.raster import rasterize, vertex_normals
@@ -118,8 +118,8 @@ def error_split(recon: Path, gt_dir: Path) -> dict:
     for f in protocol.select_frames(pred, gt, 8):
         g_img = read_image(gt.novel_dir / "images" / f"{f:04d}.png")
         g_fg = read_mask(gt.novel_dir / "masks" / f"{f:04d}.png") > 0
-        p_img, p_fg, _ = protocol._render(pred, f, cams[f])
-        box = protocol._crop_box(g_fg | p_fg)
+        p_img, p_fg, _ = protocol_views._render(pred, f, cams[f])
+        box = protocol_views._crop_box(g_fg | p_fg)
         err = ((np.where(p_fg[..., None], p_img, 0) - np.where(g_fg[..., None], g_img, 0))[box] ** 2).mean(-1)
         both = (p_fg & g_fg)[box]
         se["both"] += err[both].sum()

@@ -20,9 +20,7 @@ from scipy.optimize import linear_sum_assignment
 from multiply.evaluation.loaders import SceneRecord, load_cameras, load_record
 from multiply.evaluation.pose import mpjpe_mm
 from multiply.evaluation.protocol_bodies import (
-    _anny,  # noqa: F401 (re-exported)
     _bodies,
-    _contacts,  # noqa: F401 (re-exported)
     _interpenetration,
     _joint_set,
     _joints,
@@ -32,15 +30,12 @@ from multiply.evaluation.protocol_bodies import (
 )
 from multiply.evaluation.protocol_common import (
     CHAMFER_SAMPLES,
-    COCO_HIPS,  # noqa: F401 (re-exported)
     CONTACT_BODY_RADIUS,
     CONTACT_SURFACE,
     CONTACT_THRESHOLD,
     GEOMETRY,
     IMAGE_METRICS,
     MAX_CONTACT_PAIRS,
-    MIN_CROP,  # noqa: F401 (re-exported)
-    P2S_MAX_EDGE,  # noqa: F401 (re-exported)
     P2S_SAMPLES,
     PCDR_THRESHOLD,
     PSNR_CAP_DB,
@@ -49,15 +44,10 @@ from multiply.evaluation.protocol_common import (
     _mean,
     _transform,
 )
-from multiply.evaluation.protocol_geometry import (
-    _geometry_person,
-    _p2s_cm,  # noqa: F401 (re-exported)
-)
+from multiply.evaluation.protocol_geometry import _geometry_person
 from multiply.evaluation.protocol_views import (
-    _crop_box,  # noqa: F401 (re-exported)
     _mesh_seg_iou,
     _novel_view,
-    _render,  # noqa: F401 (re-exported)
     _segmentation,
 )
 from multiply.progress import MultiplyError
@@ -66,9 +56,8 @@ from multiply.rendering.camera import Camera
 __all__ = ["PROTOCOL", "evaluate"]
 
 # The sample counts, thresholds and caps of the default run (see docs/evaluation.md, "Protocol")
-# are defined in protocol_common.py and imported above, as are the per-concern scorers of
-# protocol_geometry.py, protocol_bodies.py and protocol_views.py; the names marked "re-exported"
-# stay reachable as ``protocol.<name>`` for the tests and benchmarks that use them.
+# are defined in protocol_common.py, the per-concern scorers in protocol_geometry.py,
+# protocol_bodies.py and protocol_views.py; import a helper from the module that defines it.
 
 PROTOCOL = {
     "chamfer_samples": CHAMFER_SAMPLES,

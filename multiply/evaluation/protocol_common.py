@@ -3,7 +3,7 @@
 The protocol is split by concern (:mod:`multiply.evaluation.protocol` orchestrates;
 ``protocol_geometry``, ``protocol_bodies`` and ``protocol_views`` score). The sample counts,
 thresholds and metric names they all read live here, in one place, so that no module imports the
-orchestrator and :mod:`multiply.evaluation.protocol` re-exports them unchanged.
+orchestrator; :mod:`multiply.evaluation.protocol` imports the ones it uses.
 """
 
 from __future__ import annotations

@@ -19,7 +19,13 @@ import torch
 import trimesh
 from PIL import Image
 
-from multiply.evaluation import protocol
+from multiply.evaluation import (
+    protocol,
+    protocol_bodies,
+    protocol_common,
+    protocol_geometry,
+    protocol_views,
+)
 from multiply.evaluation.geometry import p2s_cm
 from multiply.evaluation.protocol import evaluate
 from multiply.export.writer import write_png
@@ -34,7 +40,7 @@ CLOTH = 0.015  # m, how far the "clothes" sit outside the naked body
 
 @pytest.fixture(scope="module")
 def body():
-    return protocol._anny()
+    return protocol_bodies._anny()
 
 
 def _camera(eye, size: int = SIZE) -> Camera:
@@ -350,10 +356,10 @@ def test_cli_exit_codes(scene: Path, tmp_path: Path, capsys) -> None:
 def test_p2s_on_subdivided_gt_is_the_same_as_p2s_cm() -> None:
     a = trimesh.creation.icosphere(subdivisions=2, radius=0.5)
     b = trimesh.creation.box(extents=(0.9, 0.7, 1.2))
-    v, f = trimesh.remesh.subdivide_to_size(b.vertices, b.faces, max_edge=protocol.P2S_MAX_EDGE)
+    v, f = trimesh.remesh.subdivide_to_size(b.vertices, b.faces, max_edge=protocol_common.P2S_MAX_EDGE)
     fine = trimesh.Trimesh(v, f, process=False)
     expected = p2s_cm(a, b, n=protocol.P2S_SAMPLES)
-    assert protocol._p2s_cm(a, fine) == pytest.approx(expected, rel=1e-9)
+    assert protocol_geometry._p2s_cm(a, fine) == pytest.approx(expected, rel=1e-9)
 
 
 def test_frames_are_evenly_spaced_among_common_frames(scene: Path, tmp_path: Path) -> None:
@@ -378,12 +384,12 @@ def test_frames_are_evenly_spaced_among_common_frames(scene: Path, tmp_path: Pat
 def test_crop_box_is_grown_to_lpips_minimum() -> None:
     fg = np.zeros((96, 96), bool)
     fg[2:5, 90:94] = True
-    rows, cols = protocol._crop_box(fg)
+    rows, cols = protocol_views._crop_box(fg)
     assert rows.stop - rows.start == 32 and cols.stop - cols.start == 32
     assert rows.start <= 2 and rows.stop >= 5 and cols.start <= 90 and cols.stop == 96
-    assert protocol._crop_box(np.zeros((8, 8), bool)) is None
+    assert protocol_views._crop_box(np.zeros((8, 8), bool)) is None
     big = np.ones((96, 96), bool)
-    assert protocol._crop_box(big) == (slice(0, 96), slice(0, 96))
+    assert protocol_views._crop_box(big) == (slice(0, 96), slice(0, 96))
 
 
 def _synth():
@@ -424,13 +430,13 @@ def test_on_a_real_synthetic_scene(tmp_path: Path, body) -> None:
 def test_contacts_on_clothed_surfaces_map_to_naked_vertices() -> None:
     naked_a = np.array([[0.0, 0, 0], [0.0, 1, 0]])
     naked_b = np.array([[0.05, 0, 0], [0.05, 1, 0]])  # 5 cm away: the naked bodies never touch
-    assert len(protocol._contacts(naked_a, naked_b, None, None, seed=0)) == 0
+    assert len(protocol_bodies._contacts(naked_a, naked_b, None, None, seed=0)) == 0
     # Clothes 2 cm thick at y = 0 (the clothed surfaces are 1 cm apart there), none at y = 1; a
     # third, loose clothed vertex of b (a skirt's hem, 3.5 cm off b's body) touches a's vertex 1
     # but stands for no body vertex.
     clothed_a = naked_a + [[0.02, 0, 0], [0, 0, 0]]
     clothed_b = np.vstack([naked_b - [[0.02, 0, 0], [0, 0, 0]], [[0.015, 1.0, 0.0]]])
-    pairs = protocol._contacts(naked_a, naked_b, clothed_a, clothed_b, seed=0)
+    pairs = protocol_bodies._contacts(naked_a, naked_b, clothed_a, clothed_b, seed=0)
     assert pairs.tolist() == [[0, 0]]
     # CD on the naked bodies of a perfect reconstruction is their gt distance (its floor).
     from multiply.evaluation.pose import contact_distance_mm
