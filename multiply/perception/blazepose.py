@@ -81,6 +81,10 @@ class Pose:
             self._mask = warp_to_image(self.mask_crop, self.roi, height, width)
         return self._mask
 
+    def set_mask(self, mask: np.ndarray) -> None:
+        """Replace the frame-space person mask [H, W] (e.g. cut to what is known to be this person)."""
+        self._mask = mask.astype(np.float32)
+
     def next_roi(self, scale: float = 1.25) -> Roi:
         return roi_from_alignment(self.alignment[0], self.alignment[1], scale)
 

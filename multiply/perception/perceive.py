@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from multiply.perception.blazepose import BlazePose, BlazePoseConfig, Pose
+from multiply.perception.contact import ContactConfig, read_in_contact
 from multiply.perception.keypoints import blazepose_to_coco
 from multiply.perception.skeleton import split_masks
 from multiply.perception.tracking import (
@@ -37,6 +38,7 @@ class PerceptionConfig:
     blazepose: BlazePoseConfig = field(default_factory=BlazePoseConfig)
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     track_rois: bool = True  # add ROIs from the previous frame's landmarks (tracking mode)
+    contact: ContactConfig = field(default_factory=ContactConfig)  # people in contact read one at a time
 
 
 @dataclass
@@ -95,13 +97,21 @@ def appearance(image: np.ndarray, mask: np.ndarray, box: np.ndarray) -> np.ndarr
     return hist / max(hist.sum(), 1e-12)
 
 
-def find_people(frames: np.ndarray, model: BlazePose, track_rois: bool = True) -> list[list[Pose]]:
-    """BlazePose on every frame, seeding each frame with the previous frame's ROIs."""
+def find_people(frames: np.ndarray, model: BlazePose, track_rois: bool = True,
+                contact: ContactConfig | None = None) -> list[list[Pose]]:
+    """BlazePose on every frame, seeding each frame with the previous frame's ROIs; people
+    whose boxes touched in the previous frame are read again one at a time
+    (:mod:`multiply.perception.contact`)."""
+    cfg = contact or ContactConfig()
     out: list[list[Pose]] = []
-    tracked = []
+    tracked, previous, age = [], [], {}
     for image in frames:
         poses = model.find(image, tracked if track_rois else [])
+        poses, held = read_in_contact(image, model, previous, poses, cfg)
+        held = [p for p in held if age.get(id(p), 0) < cfg.hold]
+        age = {id(p): age.get(id(p), 0) + 1 for p in held}
         out.append(poses)
+        previous = poses + held
         tracked = [p.next_roi(model.config.roi_scale) for p in poses]
     return out
 
@@ -167,7 +177,7 @@ def perceive(frames: np.ndarray, people: int | None = None, assets_dir=None,
         raise MultiplyError("invalid_options", f"people must be at least 1, got {people}")
     cfg = config or PerceptionConfig()
     model = model or BlazePose(assets_dir, cfg.blazepose)
-    poses = find_people(frames, model, cfg.track_rois)
+    poses = find_people(frames, model, cfg.track_rois, cfg.contact)
     tracks = track_people(observations(frames, poses), people, cfg.tracker)
     if not tracks:
         raise MultiplyError("no_people_found", f"no person was found in the {len(frames)} frames of the video")

@@ -1,0 +1,147 @@
+"""People in contact, read one at a time with the others greyed out.
+
+BlazePose's landmark model is a single-person model. Shown two people in an embrace, it
+reads one skeleton across both, the head of one with the legs of the other, and the detector
+returns one box for the pair. Inpainting the first reading away (``BlazePose.find``) does not
+help then, because that first reading is already a mix of the two. Measured on the synthetic
+2-person hug (512 px, frames 12-31): the plain reading of each person's ROI is 5-21 px off the
+person it was meant for. With the *other* person's pixels greyed out, the same model, on the
+same ROI, reads each of them to 2.5-4.7 px (presence 0.91-0.97).
+
+The other person's pixels come from the previous frame. People move a few pixels between
+frames, so each person's last person mask, grown a little and minus the reader's own last
+mask, is a good stand-in for where the others are now. Each isolated reading gives the person's
+own mask for the next frame (the model's segmentation of an image in which the others are
+grey), so the chain sustains itself through a long embrace, started from the frames before
+the people touch.
+
+:func:`read_in_contact` runs after ``BlazePose.find`` on a frame, with the previous frame's
+poses: for each group of people whose boxes touched in the previous frame, the isolated
+readings replace what the plain search found in that group's region, unless the isolated
+readings found fewer people than the plain search did there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from multiply.perception.blazepose import BlazePose, Pose, keypoint_similarity
+from multiply.perception.skeleton import split_masks
+
+
+@dataclass
+class ContactConfig:
+    """When and how people in contact are read one at a time."""
+
+    enabled: bool = True
+    box_margin: float = 0.1  # boxes grown by this fraction of their size before testing overlap
+    dilate: float = 0.01  # the others' masks grown by this fraction of the frame's long side
+    mask_threshold: float = 0.5  # person-mask probability counted as the person
+    fill: str = "inpaint"  # how the others are painted over: "inpaint" or "grey"
+    min_score: float = 0.5  # isolated readings below this pose score are dropped
+    hold: int = 3  # frames a member whose isolated reading failed is still painted over for the others
+
+
+def _grown(box: np.ndarray, margin: float) -> np.ndarray:
+    size = box[2:] - box[:2]
+    return np.concatenate([box[:2] - margin * size, box[2:] + margin * size])
+
+
+def _overlap(a: np.ndarray, b: np.ndarray) -> bool:
+    return bool(np.all(np.maximum(a[:2], b[:2]) < np.minimum(a[2:], b[2:])))
+
+
+def contact_groups(boxes: list[np.ndarray], margin: float) -> list[list[int]]:
+    """Indices of boxes ([4] x0, y0, x1, y1) grouped by overlap of their grown boxes,
+    transitively; only groups of two or more."""
+    grown = [_grown(np.asarray(b, float), margin) for b in boxes]
+    parent = list(range(len(boxes)))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            i = parent[i]
+        return i
+
+    for i in range(len(boxes)):
+        for j in range(i + 1, len(boxes)):
+            if _overlap(grown[i], grown[j]):
+                parent[root(j)] = root(i)
+    groups: dict[int, list[int]] = {}
+    for i in range(len(boxes)):
+        groups.setdefault(root(i), []).append(i)
+    return [g for g in groups.values() if len(g) > 1]
+
+
+def isolated_image(image: np.ndarray, own: np.ndarray, others: np.ndarray, dilate_px: int, fill: str) -> tuple[np.ndarray, np.ndarray]:
+    """``image`` with the pixels of ``others`` (bool [H, W]), grown by ``dilate_px``, painted
+    over except where ``own`` (bool [H, W]) is; and the painted region (bool [H, W]).
+
+    ``fill`` "inpaint" fills from the surroundings (the background, mostly), "grey" paints mid
+    grey; a grey person-shaped blob is itself read as part of a person by the segmentation."""
+    if dilate_px > 0:
+        k = 2 * dilate_px + 1
+        others = cv2.dilate(others.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))) > 0
+    painted = others & ~own
+    if fill == "inpaint":
+        return cv2.inpaint(image, painted.astype(np.uint8), 3, cv2.INPAINT_TELEA), painted
+    out = image.copy()
+    out[painted] = 128
+    return out, painted
+
+
+def _centre(pose: Pose) -> np.ndarray:
+    return pose.landmarks[[23, 24], :2].mean(0)  # hip centre
+
+
+def read_in_contact(image: np.ndarray, model: BlazePose, previous: list[Pose], found: list[Pose],
+                    config: ContactConfig | None = None) -> tuple[list[Pose], list[Pose]]:
+    """``found`` (this frame's plain search) with people in contact read again in isolation.
+
+    ``previous`` are the previous frame's poses (their masks and ROIs are used). Returns the
+    poses of this frame: the plain ones outside every contact group, and per group either the
+    isolated readings or, where those found fewer people, the plain ones; and the previous
+    poses of group members whose isolated reading failed (to be held for the next frame, so
+    that one bad frame does not end the chain).
+    """
+    cfg = config or ContactConfig()
+    if not cfg.enabled or len(previous) < 2:
+        return found, []
+    H, W = image.shape[:2]
+    groups = contact_groups([p.box() for p in previous], cfg.box_margin)
+    if not groups:
+        return found, []
+    raw = [p.mask(H, W) for p in previous]
+    masks = [m >= cfg.mask_threshold for m in raw]
+    # Where two people's masks overlap, the pixel is the own person's only if its skeleton is nearer.
+    own = [m >= cfg.mask_threshold for m in split_masks([p.landmarks for p in previous], raw)]
+    dilate_px = int(round(cfg.dilate * max(H, W)))
+    scale = model.config.roi_scale
+    keep, held = list(found), []
+    for group in groups:
+        readings: list[Pose] = []
+        failed: list[Pose] = []
+        for i in group:
+            others = np.zeros((H, W), bool)
+            for j in group:
+                if j != i:
+                    others |= masks[j]
+            iso, painted = isolated_image(image, own[i], others, dilate_px, cfg.fill)
+            pose = model.landmarks(iso, previous[i].next_roi(scale))
+            if pose is not None:  # the painted pixels are the others' (the next frame's "others")
+                pose.set_mask(pose.mask(H, W) * ~painted)
+            if pose is None or pose.score < cfg.min_score or any(
+                keypoint_similarity(r, pose) >= model.config.duplicate_oks for r in readings
+            ):  # nobody there, or two members read as the same person (the first keeps it)
+                failed.append(previous[i])
+                continue
+            readings.append(pose)
+        region = _grown(np.concatenate([np.min([previous[i].box()[:2] for i in group], 0),
+                                        np.max([previous[i].box()[2:] for i in group], 0)]), cfg.box_margin)
+        inside = [p for p in keep if np.all(_centre(p) >= region[:2]) and np.all(_centre(p) <= region[2:])]
+        if len(readings) >= len(inside):
+            keep = [p for p in keep if not any(p is q for q in inside)] + readings
+            held += failed
+    return keep, held
