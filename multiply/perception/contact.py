@@ -42,6 +42,14 @@ class ContactConfig:
     mask_threshold: float = 0.5  # person-mask probability counted as the person
     fill: str = "inpaint"  # how the others are painted over: "inpaint" or "grey"
     min_score: float = 0.5  # isolated readings below this pose score are dropped
+    # Two readings whose person masks share more than this fraction of the smaller mask are one
+    # person read twice (e.g. upper and lower body from two ROIs), not two people in contact.
+    # Measured: such doubles on the basketball clip 0.56-0.94; the hug's two people 0.01-0.15.
+    same_person: float = 0.4
+    # Keypoint similarity above which two isolated readings are one person. People in contact
+    # overlap in the image, so their skeletons can agree closely: at the plain search's 0.5
+    # the orbiting hug lost a person in 9 of 32 frames.
+    same_reading: float = 0.9
     hold: int = 3  # frames a member whose isolated reading failed is still painted over for the others
 
 
@@ -92,6 +100,17 @@ def isolated_image(image: np.ndarray, own: np.ndarray, others: np.ndarray, dilat
     return out, painted
 
 
+def distinct_people(poses: list[Pose], height: int, width: int, config: ContactConfig) -> list[Pose]:
+    """``poses`` best score first, without those whose person mask lies mostly (more than
+    ``config.same_person`` of the smaller mask) on a better-scored one's: second readings."""
+    kept: list[tuple[Pose, np.ndarray]] = []
+    for pose in sorted(poses, key=lambda p: -p.score):
+        m = pose.mask(height, width) >= config.mask_threshold
+        if not any((m & k).sum() > config.same_person * max(min(m.sum(), k.sum()), 1) for _, k in kept):
+            kept.append((pose, m))
+    return [p for p, _ in kept]
+
+
 def _centre(pose: Pose) -> np.ndarray:
     return pose.landmarks[[23, 24], :2].mean(0)  # hip centre
 
@@ -110,6 +129,7 @@ def read_in_contact(image: np.ndarray, model: BlazePose, previous: list[Pose], f
     if not cfg.enabled or len(previous) < 2:
         return found, []
     H, W = image.shape[:2]
+    previous = distinct_people(previous, H, W, cfg)
     groups = contact_groups([p.box() for p in previous], cfg.box_margin)
     if not groups:
         return found, []
@@ -121,8 +141,7 @@ def read_in_contact(image: np.ndarray, model: BlazePose, previous: list[Pose], f
     scale = model.config.roi_scale
     keep, held = list(found), []
     for group in groups:
-        readings: list[Pose] = []
-        failed: list[Pose] = []
+        read: dict[int, Pose] = {}
         for i in group:
             others = np.zeros((H, W), bool)
             for j in group:
@@ -130,14 +149,18 @@ def read_in_contact(image: np.ndarray, model: BlazePose, previous: list[Pose], f
                     others |= masks[j]
             iso, painted = isolated_image(image, own[i], others, dilate_px, cfg.fill)
             pose = model.landmarks(iso, previous[i].next_roi(scale))
-            if pose is not None:  # the painted pixels are the others' (the next frame's "others")
-                pose.set_mask(pose.mask(H, W) * ~painted)
-            if pose is None or pose.score < cfg.min_score or any(
-                keypoint_similarity(r, pose) >= model.config.duplicate_oks for r in readings
-            ):  # nobody there, or two members read as the same person (the first keeps it)
-                failed.append(previous[i])
-                continue
-            readings.append(pose)
+            if pose is not None and pose.score >= cfg.min_score:
+                pose.set_mask(pose.mask(H, W) * ~painted)  # the painted pixels are the others'
+                read[i] = pose
+        # People in contact overlap in the image, so their skeletons may agree closely; only
+        # near-identical readings are one person, kept for the member it resembles more.
+        like = {i: keypoint_similarity(previous[i], pose) for i, pose in read.items()}
+        for i in sorted(read, key=lambda k: like[k]):  # least alike first
+            if any(keypoint_similarity(read[j], read[i]) >= cfg.same_reading
+                   for j in read if j != i and like[j] >= like[i]):
+                del read[i]
+        readings = list(read.values())
+        failed = [previous[i] for i in group if i not in read]
         region = _grown(np.concatenate([np.min([previous[i].box()[:2] for i in group], 0),
                                         np.max([previous[i].box()[2:] for i in group], 0)]), cfg.box_margin)
         inside = [p for p in keep if np.all(_centre(p) >= region[:2]) and np.all(_centre(p) <= region[2:])]
