@@ -1,24 +1,29 @@
-"""People in contact, read one at a time with the others greyed out.
+"""People in contact, read one at a time with the others painted out.
 
 BlazePose's landmark model is a single-person model. Shown two people in an embrace, it
 reads one skeleton across both, the head of one with the legs of the other, and the detector
 returns one box for the pair. Inpainting the first reading away (``BlazePose.find``) does not
 help then, because that first reading is already a mix of the two. Measured on the synthetic
 2-person hug (512 px, frames 12-31): the plain reading of each person's ROI is 5-21 px off the
-person it was meant for. With the *other* person's pixels greyed out, the same model, on the
-same ROI, reads each of them to 2.5-4.7 px (presence 0.91-0.97).
+person it was meant for. With the *other* person's pixels greyed out (their ground-truth
+mask), the same model, on the same ROI, reads each of them to 2.5-4.7 px (presence 0.91-0.97).
 
-The other person's pixels come from the previous frame. People move a few pixels between
+Here the other people's pixels come from the previous frame. People move a few pixels between
 frames, so each person's last person mask, grown a little and minus the reader's own last
-mask, is a good stand-in for where the others are now. Each isolated reading gives the person's
-own mask for the next frame (the model's segmentation of an image in which the others are
-grey), so the chain sustains itself through a long embrace, started from the frames before
-the people touch.
+mask (overlaps go to the nearer skeleton), stands in for where the others are now. The painted
+region is inpainted from its surroundings: a grey person-shaped blob is itself segmented as
+part of a person, and the masks then grow into each other frame by frame. Each isolated
+reading's mask, cut to the unpainted pixels, is the person's mask for the next frame, so the
+chain sustains itself through a long embrace, started from the frames before the people
+touch; a member whose reading fails is held (painted out with its last mask) for a few frames.
 
 :func:`read_in_contact` runs after ``BlazePose.find`` on a frame, with the previous frame's
-poses: for each group of people whose boxes touched in the previous frame, the isolated
-readings replace what the plain search found in that group's region, unless the isolated
-readings found fewer people than the plain search did there.
+poses: for each group of people whose grown boxes overlapped in the previous frame (after
+dropping double readings of one person), the isolated readings replace what the plain search
+found in that group's region, unless the isolated readings found fewer people than the plain
+search did there. Measured with ``benchmarks/bench_perception_synth.py`` (docs/perception.md):
+the share of half-visible people found on the 2- and 3-person hugs went from 0.65-0.77 to
+0.94-1.00, with no id switches; the real clips keep their track counts.
 """
 
 from __future__ import annotations
@@ -50,6 +55,10 @@ class ContactConfig:
     # overlap in the image, so their skeletons can agree closely: at the plain search's 0.5
     # the orbiting hug lost a person in 9 of 32 frames.
     same_reading: float = 0.9
+    # A group is read again only when the plain search did not find each member as themselves:
+    # a plain pose this similar (keypoint similarity) to the member's last pose. Consecutive
+    # frames of one person at 10 fps score about 0.9; a skeleton read across two people less.
+    still_same: float = 0.7
     hold: int = 3  # frames a member whose isolated reading failed is still painted over for the others
 
 
@@ -111,6 +120,18 @@ def distinct_people(poses: list[Pose], height: int, width: int, config: ContactC
     return [p for p, _ in kept]
 
 
+def _each_found(group: list[int], previous: list[Pose], found: list[Pose], threshold: float) -> bool:
+    """Whether every member's last pose has its own plain reading with keypoint similarity
+    of at least ``threshold`` (greedy, most similar pairs first)."""
+    pairs = sorted(((keypoint_similarity(previous[i], p), i, k) for i in group for k, p in enumerate(found)), reverse=True)
+    members, used = set(), set()
+    for sim, i, k in pairs:
+        if sim >= threshold and i not in members and k not in used:
+            members.add(i)
+            used.add(k)
+    return len(members) == len(group)
+
+
 def _centre(pose: Pose) -> np.ndarray:
     return pose.landmarks[[23, 24], :2].mean(0)  # hip centre
 
@@ -141,6 +162,11 @@ def read_in_contact(image: np.ndarray, model: BlazePose, previous: list[Pose], f
     scale = model.config.roi_scale
     keep, held = list(found), []
     for group in groups:
+        region = _grown(np.concatenate([np.min([previous[i].box()[:2] for i in group], 0),
+                                        np.max([previous[i].box()[2:] for i in group], 0)]), cfg.box_margin)
+        inside = [p for p in keep if np.all(_centre(p) >= region[:2]) and np.all(_centre(p) <= region[2:])]
+        if _each_found(group, previous, inside, cfg.still_same):
+            continue  # the plain search read everyone in the group as themselves: keep it
         read: dict[int, Pose] = {}
         for i in group:
             others = np.zeros((H, W), bool)
@@ -161,9 +187,6 @@ def read_in_contact(image: np.ndarray, model: BlazePose, previous: list[Pose], f
                 del read[i]
         readings = list(read.values())
         failed = [previous[i] for i in group if i not in read]
-        region = _grown(np.concatenate([np.min([previous[i].box()[:2] for i in group], 0),
-                                        np.max([previous[i].box()[2:] for i in group], 0)]), cfg.box_margin)
-        inside = [p for p in keep if np.all(_centre(p) >= region[:2]) and np.all(_centre(p) <= region[2:])]
         if len(readings) >= len(inside):
             keep = [p for p in keep if not any(p is q for q in inside)] + readings
             held += failed
