@@ -9,6 +9,7 @@ file only, so the two always agree (``multiply bench --table-only`` re-renders i
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -92,6 +93,9 @@ def run_case(case: Case, work: Path) -> list[dict]:
         opts = ReconstructOptions(preset=case.preset, seed=case.run_seed, people=case.people, focal=focal, **case.options)
     else:
         opts = ReconstructOptions(preset=case.preset, seed=case.run_seed, init_from=str(scene_dir / "gt"), **case.options)
+    # A run directory left by an earlier bench holds a finished checkpoint, and `reconstruct`
+    # resumes from it: the row would re-evaluate the old run, not measure this code.
+    shutil.rmtree(out, ignore_errors=True)
     t0 = time.perf_counter()
     result = reconstruct(scene_dir / "video.mp4", out, opts)
     wall = time.perf_counter() - t0

@@ -77,3 +77,27 @@ def test_both_people_are_read_through_an_embrace(hug: Path, blazepose) -> None:
     assert found >= slots - 3, (found, found_plain)
     assert found > found_plain + 4, (found, found_plain)
     assert isolated.observed.sum(0).min() >= len(frames) - 2
+
+
+def _pose_with_mask(mask: np.ndarray, score: float):
+    from multiply.perception.blazepose import Pose
+    from multiply.perception.roi import Roi
+
+    pose = Pose(np.zeros((33, 5)), np.zeros((2, 2)), np.zeros((33, 3)), score, Roi(0.0, 0.0, 1.0),
+                np.zeros((256, 256), np.float32))
+    pose.set_mask(mask.astype(np.float32))
+    return pose
+
+
+def test_distinct_people_drops_second_readings_of_one_person() -> None:
+    from multiply.perception.contact import ContactConfig, distinct_people
+
+    a = np.zeros((50, 50), bool)
+    a[5:45, 5:20] = True  # a person
+    half = np.zeros((50, 50), bool)
+    half[25:45, 5:20] = True  # the same person's legs, read again from another ROI
+    b = np.zeros((50, 50), bool)
+    b[5:45, 18:35] = True  # a second person touching the first (2 columns shared)
+    poses = [_pose_with_mask(half, 0.6), _pose_with_mask(a, 0.9), _pose_with_mask(b, 0.8)]
+    kept = distinct_people(poses, 50, 50, ContactConfig())
+    assert [p.score for p in kept] == [0.9, 0.8]  # best first, the double gone, the neighbour kept
