@@ -58,11 +58,13 @@ class FitConfig:
     ground_scale: float = 0.1  # metres; scale of the robust ground penalty
     w_ground_roll: float = 10.0  # keeps the ground normal in the camera's y-z plane (no roll)
     # BlazePose's 3D world landmarks (hip-centred, camera-aligned axes): 1 - cos between the
-    # body's and the landmarks' bone directions. 2D keypoints cannot tell a torso leaning
-    # towards the camera from an upright one, nor an arm reaching forward from one hanging.
-    # Off by default: measured mixed on synthetic raw video (2p wave, root-relative MPJPE of
-    # the two people 68.6 / 117.0 mm without, 74.5 / 110.2 with 1.0; end-to-end V-IoU 0.203 both).
-    w_bones_3d: float = 0.0
+    # body's and the landmarks' bone directions (and, in the orientation stage, the torso's
+    # facing). 2D keypoints cannot tell an arm reaching forward from one reaching back. On the
+    # synthetic 2p hug (256 px, true focal, people read one at a time in contact) the arms
+    # around the other person were fitted reaching back: root-relative MPJPE 90 / 150 mm at 0,
+    # 88 / 84 mm at 0.3 (wrists 280-470 mm off, mostly in depth, at 0). On the 2p wave it is
+    # neutral at 0.3 (54 / 61 -> 54 / 60 mm) and mixed above (1.0: 66 / 59; 3.0: 64 / 46).
+    w_bones_3d: float = 0.3
     # A standing or walking person's trunk (hip centre -> shoulder centre) is nearly parallel to
     # their leg axis (ankle centre -> hip centre); `fit_terms.trunk_tilt`. From BlazePose's 2D
     # keypoints the fit leaned the trunks 12-17 degrees in depth (truth: within 3 degrees;
