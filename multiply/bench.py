@@ -55,10 +55,11 @@ SUITES: dict[str, list[Case]] = {
     # What a user gets from the video alone: perception (BlazePose, tracking, body fit), the
     # segmenter's initial masks and the full schedule. The focal length is the scene's (a user
     # passes --focal when it is known; the default max(H, W) is off by 30 % on these scenes).
-    # The wave keeps the people apart (perception's easy case), the hug is the hard one.
+    # The wave keeps the people apart (perception's easy case), the hugs are the hard ones.
     "raw": [
         Case(_scene(2, "wave", size=512), 2, "wave", "raw video (perception, true focal)", size=512, raw=True),
         Case(_scene(2, "hug"), 2, "hug", "raw video (perception, true focal)", raw=True),
+        Case(_scene(3, "hug"), 3, "hug", "raw video (perception, true focal)", raw=True),
     ],
 }
 # The ablation again with other run seeds (same scene, new initial-body noise and training
