@@ -262,6 +262,8 @@ def render_table(rows: list[dict]) -> str:
               "  cue (docs/segmentation.md, Measured).",
               "* `benchmarks/pose_error_sources.py`: the body fit from noise and from the truth, with",
               "  weight variants: where the pose error comes from (docs/design.md, Body fit).",
+              "* `benchmarks/perception_fit_variants.py`: the raw-video (keypoint) body fit on a synthetic",
+              "  scene with weight variants: MPJPE, root-relative MPJPE, torso distance (docs/perception.md).",
               "* `benchmarks/bench_fields.py` (field throughput against the MLP reference),",
               "  `benchmarks/profile_step.py` (per-step breakdown), `benchmarks/bench_perception_synth.py`,",
               "  `benchmarks/long_video.py`, `benchmarks/bench_raster.py`, `benchmarks/load_api.py`.", "",
