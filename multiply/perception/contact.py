@@ -23,7 +23,7 @@ dropping double readings of one person), the isolated readings replace what the 
 found in that group's region, unless the isolated readings found fewer people than the plain
 search did there. Measured with ``benchmarks/bench_perception_synth.py`` (docs/perception.md):
 the share of half-visible people found on the 2- and 3-person hugs went from 0.65-0.77 to
-0.94-1.00, with no id switches; the real clips keep their track counts.
+0.97-1.00, with no id switches; the real clips keep their track counts.
 """
 
 from __future__ import annotations
