@@ -21,31 +21,19 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from pose_error_sources import (  # the sibling script (run from the repository root)
+    joints,
+    parse_variant,
+)
 from scipy.optimize import linear_sum_assignment
 
 from multiply.body import load_body_model
 from multiply.perception import camera_for, perceive
 from multiply.perception.fitting import FitConfig, fit_bodies_detailed
-from multiply.training.bodies import BodyInit, BodyParams
+from multiply.training.bodies import BodyInit
 from multiply.video.decode import decode
 
 TORSO = [0, 3, 6, 9]  # pelvis, spine1-3 in Anny's joint order
-
-
-def joints(body, init: BodyInit) -> np.ndarray:
-    """[F, P, J, 3] posed joints."""
-    F, P = init.pose.shape[:2]
-    with torch.no_grad():
-        return BodyParams(body, init).posed_all().joints.reshape(F, P, -1, 3).numpy()
-
-
-def parse_variant(text: str) -> dict:
-    """``"w_bones_3d=1,w_upright=0"`` -> overrides of :class:`FitConfig`."""
-    out = {}
-    for item in filter(None, text.split(",")):
-        key, value = item.split("=")
-        out[key.strip()] = type(getattr(FitConfig(), key.strip()))(float(value))
-    return out
 
 
 def main() -> None:
@@ -66,7 +54,7 @@ def main() -> None:
     half = truth.shape[0] // 2
     centre = lambda J: J[:, :, TORSO].mean(2)  # noqa: E731
     for text in ["", *args.variant]:
-        fit = fit_bodies_detailed(per, camera, body, dataclasses.replace(FitConfig(), **parse_variant(text)))
+        fit = fit_bodies_detailed(per, camera, body, dataclasses.replace(FitConfig(), **parse_variant(text, FitConfig())))
         pred = joints(body, fit.init)
         cost = np.array([[np.linalg.norm(pred[:, a] - truth[:, b], axis=-1).mean() for b in range(P)] for a in range(P)])
         ra, cb = linear_sum_assignment(cost)

@@ -38,12 +38,14 @@ def joints(body, init) -> np.ndarray:
         return BodyParams(body, init).posed_all().joints.reshape(F, P, -1, 3).numpy()
 
 
-def parse_variant(text: str) -> dict:
-    """``"w_temporal=30,w_keypoints=0"`` -> overrides of :class:`SilhouetteFitConfig`."""
+def parse_variant(text: str, config=None) -> dict:
+    """``"w_temporal=30,w_keypoints=0"`` -> overrides of ``config``'s fields (default
+    :class:`SilhouetteFitConfig`), each cast to the field's type."""
+    config = SilhouetteFitConfig() if config is None else config
     out = {}
     for item in filter(None, text.split(",")):
         key, value = item.split("=")
-        out[key.strip()] = type(getattr(SilhouetteFitConfig(), key.strip()))(float(value))
+        out[key.strip()] = type(getattr(config, key.strip()))(float(value))
     return out
 
 

@@ -136,6 +136,32 @@ def _centre(pose: Pose) -> np.ndarray:
     return pose.landmarks[[23, 24], :2].mean(0)  # hip centre
 
 
+def _read_group(image: np.ndarray, model: BlazePose, group: list[int], previous: list[Pose],
+                masks: list[np.ndarray], own: list[np.ndarray], cfg: ContactConfig) -> dict[int, Pose]:
+    """Each member of ``group`` (indices into ``previous``) read on its last ROI with the other
+    members painted out; member index -> accepted reading."""
+    H, W = image.shape[:2]
+    dilate_px = int(round(cfg.dilate * max(H, W)))
+    read: dict[int, Pose] = {}
+    for i in group:
+        others = np.zeros((H, W), bool)
+        for j in group:
+            if j != i:
+                others |= masks[j]
+        iso, painted = isolated_image(image, own[i], others, dilate_px, cfg.fill)
+        pose = model.landmarks(iso, previous[i].next_roi(model.config.roi_scale))
+        if pose is not None and pose.score >= cfg.min_score:
+            pose.set_mask(pose.mask(H, W) * ~painted)  # the painted pixels are the others'
+            read[i] = pose
+    # People in contact overlap in the image, so their skeletons may agree closely; only
+    # near-identical readings are one person, kept for the member it resembles more.
+    like = {i: keypoint_similarity(previous[i], pose) for i, pose in read.items()}
+    for i in sorted(read, key=lambda k: like[k]):  # least alike first
+        if any(keypoint_similarity(read[j], read[i]) >= cfg.same_reading for j in read if j != i and like[j] >= like[i]):
+            del read[i]
+    return read
+
+
 def read_in_contact(image: np.ndarray, model: BlazePose, previous: list[Pose], found: list[Pose],
                     config: ContactConfig | None = None) -> tuple[list[Pose], list[Pose]]:
     """``found`` (this frame's plain search) with people in contact read again in isolation.
@@ -154,37 +180,20 @@ def read_in_contact(image: np.ndarray, model: BlazePose, previous: list[Pose], f
     groups = contact_groups([p.box() for p in previous], cfg.box_margin)
     if not groups:
         return found, []
-    raw = [p.mask(H, W) for p in previous]
-    masks = [m >= cfg.mask_threshold for m in raw]
-    # Where two people's masks overlap, the pixel is the own person's only if its skeleton is nearer.
-    own = [m >= cfg.mask_threshold for m in split_masks([p.landmarks for p in previous], raw)]
-    dilate_px = int(round(cfg.dilate * max(H, W)))
-    scale = model.config.roi_scale
     keep, held = list(found), []
+    masks = own = None  # the previous people's masks, made once a group needs reading again
     for group in groups:
         region = _grown(np.concatenate([np.min([previous[i].box()[:2] for i in group], 0),
                                         np.max([previous[i].box()[2:] for i in group], 0)]), cfg.box_margin)
         inside = [p for p in keep if np.all(_centre(p) >= region[:2]) and np.all(_centre(p) <= region[2:])]
         if _each_found(group, previous, inside, cfg.still_same):
             continue  # the plain search read everyone in the group as themselves: keep it
-        read: dict[int, Pose] = {}
-        for i in group:
-            others = np.zeros((H, W), bool)
-            for j in group:
-                if j != i:
-                    others |= masks[j]
-            iso, painted = isolated_image(image, own[i], others, dilate_px, cfg.fill)
-            pose = model.landmarks(iso, previous[i].next_roi(scale))
-            if pose is not None and pose.score >= cfg.min_score:
-                pose.set_mask(pose.mask(H, W) * ~painted)  # the painted pixels are the others'
-                read[i] = pose
-        # People in contact overlap in the image, so their skeletons may agree closely; only
-        # near-identical readings are one person, kept for the member it resembles more.
-        like = {i: keypoint_similarity(previous[i], pose) for i, pose in read.items()}
-        for i in sorted(read, key=lambda k: like[k]):  # least alike first
-            if any(keypoint_similarity(read[j], read[i]) >= cfg.same_reading
-                   for j in read if j != i and like[j] >= like[i]):
-                del read[i]
+        if masks is None:
+            raw = [p.mask(H, W) for p in previous]
+            masks = [m >= cfg.mask_threshold for m in raw]
+            # Where two masks overlap, the pixel is the own person's only if its skeleton is nearer.
+            own = [m >= cfg.mask_threshold for m in split_masks([p.landmarks for p in previous], raw)]
+        read = _read_group(image, model, group, previous, masks, own, cfg)
         readings = list(read.values())
         failed = [previous[i] for i in group if i not in read]
         if len(readings) >= len(inside):
