@@ -28,12 +28,13 @@ the share of half-visible people found on the 2- and 3-person hugs went from 0.6
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 
 from multiply.perception.blazepose import BlazePose, Pose, keypoint_similarity
+from multiply.perception.roi import Roi
 from multiply.perception.skeleton import split_masks
 
 
@@ -60,6 +61,12 @@ class ContactConfig:
     # frames of one person at 10 fps score about 0.9; a skeleton read across two people less.
     still_same: float = 0.7
     hold: int = 3  # frames a member whose isolated reading failed is still painted over for the others
+    # A member the landmark model does not see on its last ROI is read again on that ROI scaled
+    # by these factors; the best-scored reading that is still like the member's last pose
+    # (``still_same``) is kept. Measured on the 3-person static hug: the person in the middle
+    # was lost for 2 frames (pose presence < 0.5 on its ROI), read on 0.85 or 1.3 times the ROI
+    # at scores 0.67-0.85, keypoint similarity 0.77-0.87.
+    retry_scales: tuple[float, ...] = (0.85, 1.3)
 
 
 def _grown(box: np.ndarray, margin: float) -> np.ndarray:
@@ -136,6 +143,19 @@ def _centre(pose: Pose) -> np.ndarray:
     return pose.landmarks[[23, 24], :2].mean(0)  # hip centre
 
 
+def _retry(image: np.ndarray, model: BlazePose, roi: Roi, last: Pose, cfg: ContactConfig) -> Pose | None:
+    """The best-scored reading on ``roi`` scaled by ``cfg.retry_scales`` that is still like
+    ``last`` (keypoint similarity >= ``cfg.still_same``), or None."""
+    best = None
+    for scale in cfg.retry_scales:
+        pose = model.landmarks(image, replace(roi, size=roi.size * scale))
+        if pose is None or pose.score < cfg.min_score or keypoint_similarity(last, pose) < cfg.still_same:
+            continue
+        if best is None or pose.score > best.score:
+            best = pose
+    return best
+
+
 def _read_group(image: np.ndarray, model: BlazePose, group: list[int], previous: list[Pose],
                 masks: list[np.ndarray], own: list[np.ndarray], cfg: ContactConfig) -> dict[int, Pose]:
     """Each member of ``group`` (indices into ``previous``) read on its last ROI with the other
@@ -149,7 +169,10 @@ def _read_group(image: np.ndarray, model: BlazePose, group: list[int], previous:
             if j != i:
                 others |= masks[j]
         iso, painted = isolated_image(image, own[i], others, dilate_px, cfg.fill)
-        pose = model.landmarks(iso, previous[i].next_roi(model.config.roi_scale))
+        roi = previous[i].next_roi(model.config.roi_scale)
+        pose = model.landmarks(iso, roi)
+        if pose is None or pose.score < cfg.min_score:
+            pose = _retry(iso, model, roi, previous[i], cfg)
         if pose is not None and pose.score >= cfg.min_score:
             pose.set_mask(pose.mask(H, W) * ~painted)  # the painted pixels are the others'
             read[i] = pose

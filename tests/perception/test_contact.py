@@ -101,3 +101,25 @@ def test_distinct_people_drops_second_readings_of_one_person() -> None:
     poses = [_pose_with_mask(half, 0.6), _pose_with_mask(a, 0.9), _pose_with_mask(b, 0.8)]
     kept = distinct_people(poses, 50, 50, ContactConfig())
     assert [p.score for p in kept] == [0.9, 0.8]  # best first, the double gone, the neighbour kept
+
+
+def test_a_failed_isolated_reading_is_retried_on_a_rescaled_roi(hug: Path, blazepose) -> None:
+    """The retry keeps the best reading on the ROI scaled by the configured factors that is
+    still like the member's last pose, and nothing when none is."""
+    from dataclasses import replace
+
+    from multiply.perception.blazepose import keypoint_similarity
+    from multiply.perception.contact import ContactConfig, _retry
+    from multiply.video.decode import decode
+
+    image = decode(hug / "video.mp4").frames[0]  # the two people apart
+    last = blazepose.find(image)[0]
+    roi = last.next_roi(blazepose.config.roi_scale)
+    cfg = ContactConfig(retry_scales=(0.85, 1.3))
+    got = _retry(image, blazepose, roi, last, cfg)
+    assert got is not None and got.score >= cfg.min_score and keypoint_similarity(last, got) >= cfg.still_same
+    scores = [p.score for s in cfg.retry_scales if (p := blazepose.landmarks(image, replace(roi, size=roi.size * s))) is not None
+              and keypoint_similarity(last, p) >= cfg.still_same]
+    assert got.score == max(scores)
+    assert _retry(image, blazepose, roi, last, replace(cfg, still_same=1.01)) is None  # nothing is that alike
+    assert _retry(image, blazepose, roi, last, replace(cfg, retry_scales=())) is None
