@@ -4,10 +4,15 @@ Runs perception once on the scene's video, then :func:`fit_bodies_detailed` with
 :class:`FitConfig` and with each variant, and prints per person (matched to the truth by
 Hungarian on MPJPE): MPJPE and root-relative MPJPE (21 Anny joints, camera frame, mm), the
 mean distance between the two first people's torso centres in the second half of the clip
-against the truth's (how close the fit puts people who touch), and the mean reprojection error.
+against the truth's (how close the fit puts people who touch), the mean reprojection error,
+the fitted floor normal's angle to the truth's up, and per person the pelvis depth error and
+the stature against the truth's (rest-pose mesh height). A variant may set a tuple field to one
+value for all its entries, e.g. ``shape_mean=0.5`` (the old all-0.5 shape prior).
 
     python benchmarks/perception_fit_variants.py --scene /work/bench/2p_hug_static_32f_256px \\
         --focal 332.8 --variant w_bones_3d=0 --variant w_bones_3d=1
+    python benchmarks/perception_fit_variants.py --scene /work/bench/2p_wave_static_32f_512px \
+        --focal 665.6 --variant pitch_from_landmarks=0,shape_mean=0.5 --variant shape_mean=0.5
 
 A script printing figures, not a test (docs/perception.md has its tables).
 """
@@ -53,8 +58,10 @@ def main() -> None:
     camera = camera_for(frames.shape[1], frames.shape[2], args.focal)
     half = truth.shape[0] // 2
     centre = lambda J: J[:, :, TORSO].mean(2)  # noqa: E731
+    up = R @ np.array([0.0, 0.0, 1.0])  # the world's up in the camera frame
+    truth_stature = stature(body, torch.tensor(gt["shape"]).float())
     for text in ["", *args.variant]:
-        fit = fit_bodies_detailed(per, camera, body, dataclasses.replace(FitConfig(), **parse_variant(text, FitConfig())))
+        fit = fit_bodies_detailed(per, camera, body, dataclasses.replace(FitConfig(), **overrides(text)))
         pred = joints(body, fit.init)
         cost = np.array([[np.linalg.norm(pred[:, a] - truth[:, b], axis=-1).mean() for b in range(P)] for a in range(P)])
         ra, cb = linear_sum_assignment(cost)
@@ -64,7 +71,31 @@ def main() -> None:
             d = np.linalg.norm(centre(pred)[half:, ra[0]] - centre(pred)[half:, ra[1]], axis=-1).mean()
             dt = np.linalg.norm(centre(truth)[half:, cb[0]] - centre(truth)[half:, cb[1]], axis=-1).mean()
             line += f" torso distance {d * 1000:.0f} (truth {dt * 1000:.0f})"
-        print(f"{line} reprojection {np.nanmean(fit.reprojection_px):.2f} px", flush=True)
+        floor = np.degrees(np.arccos(np.clip(fit.ground[:3] @ up, -1.0, 1.0)))
+        pair = list(zip(ra, cb, strict=True))
+        depth = [round(float((pred[:, a, 0, 2] - truth[:, b, 0, 2]).mean()) * 1000) for a, b in pair]
+        tall = [round(float(stature(body, fit.init.shape)[a] / truth_stature[b]), 3) for a, b in pair]
+        print(f"{line} reprojection {np.nanmean(fit.reprojection_px):.2f} px floor {floor:.1f} deg"
+              f" pelvis depth error {depth} mm stature / truth {tall}", flush=True)
+
+
+def stature(body, shape: torch.Tensor) -> np.ndarray:
+    """[P] rest-pose mesh height (metres) of phenotypes [P, S]."""
+    with torch.no_grad():
+        verts, _ = body.rest(shape)
+    return (verts[..., 2].max(-1).values - verts[..., 2].min(-1).values).numpy()
+
+
+def overrides(text: str) -> dict:
+    """:func:`parse_variant` on FitConfig, with one value broadcast to a tuple field."""
+    cfg, plain, out = FitConfig(), [], {}
+    for item in filter(None, text.split(",")):
+        key, value = (x.strip() for x in item.split("="))
+        if isinstance(getattr(cfg, key), tuple):
+            out[key] = (float(value),) * len(getattr(cfg, key))
+        else:
+            plain.append(item)
+    return {**parse_variant(",".join(plain), cfg), **out}
 
 
 if __name__ == "__main__":

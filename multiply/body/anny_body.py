@@ -48,6 +48,11 @@ ANNY_JOINTS: tuple[tuple[str, str, int], ...] = (
     ("right_wrist", "wrist.R", 18),
 )
 PHENOTYPES = ("gender", "age", "muscle", "weight", "height", "proportions")
+# An average adult in Anny's phenotypes, the prior of fits that see no body shape: gender and
+# build neutral, age 2/3 (Anny's "young" anchor, MakeHuman's 25-year-old; its 0.5 is halfway to
+# "child", a 1.63 m teenager), height 0.375 for a 1.70 m stature (the adult mean; 0.5 at that
+# age is 1.84 m). Measured with AnnyBody.rest: 1.626 m at all-0.5, 1.70 m here.
+ADULT_PHENOTYPES = (0.5, 2.0 / 3.0, 0.5, 0.5, 0.375, 0.5)
 
 
 @dataclass

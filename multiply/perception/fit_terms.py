@@ -18,6 +18,7 @@ from multiply.body.lbs import tree_levels
 from multiply.body.rotations import axis_angle_to_matrix
 
 LEFT_ANKLE, RIGHT_ANKLE = COCO17.index("left_ankle"), COCO17.index("right_ankle")
+LEFT_HIP, RIGHT_HIP = COCO17.index("left_hip"), COCO17.index("right_hip")
 
 
 class KeypointModel:

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from multiply.body.anny_body import ADULT_PHENOTYPES
 from multiply.body.rotations import axis_angle_to_matrix
 from multiply.perception import fit_terms as T
 from multiply.rendering.camera import Camera
@@ -51,12 +52,24 @@ class FitConfig:
     switch_penalty: float = 2.0  # Viterbi cost of changing hypothesis between frames
     w_pose: float = 0.02  # L2 of the body pose (not the root)
     w_limits: float = 0.5  # hinge limits of knees and elbows
-    w_shape: float = 0.5  # L2 of shape - 0.5 (phenotypes)
+    w_shape: float = 0.5  # L2 of shape - shape_mean (phenotypes)
+    # The shape prior's mean and the fit's start (a body model with another shape size uses its
+    # default shape). Anny's all-0.5 default is a 1.63 m teenager; with it as the prior every
+    # fitted adult came out short, and so too near: on the synthetic scenes (1.68-1.79 m people)
+    # 2-7 % short and 1-5 % near.
+    shape_mean: tuple[float, ...] = ADULT_PHENOTYPES
     w_temporal_pose: float = 2.0  # squared pose change between frames (radians)
     w_temporal_translation: float = 50.0  # squared translation change between frames (metres)
     w_ground: float = 2.0  # lower ankle on the shared ground plane (robust, metres)
     ground_scale: float = 0.1  # metres; scale of the robust ground penalty
     w_ground_roll: float = 10.0  # keeps the ground normal in the camera's y-z plane (no roll)
+    # The camera's pitch from BlazePose's world landmarks (camera-aligned axes): the median
+    # over people of each person's median hip-centre-above-ankle-centre direction. It starts the
+    # ground normal and tilts the orientation hypotheses' up. On the synthetic scenes (camera
+    # 6-7 degrees down) it reads 5-8 degrees; a level start had left the normal 7 degrees off,
+    # which put the people on a wrong floor and so at wrong depths.
+    pitch_from_landmarks: bool = True
+    max_pitch: float = 0.5  # radians; a reading beyond this is clipped
     # BlazePose's 3D world landmarks (hip-centred, camera-aligned axes): 1 - cos between the
     # body's and the landmarks' bone directions (and, in the orientation stage, the torso's
     # facing). 2D keypoints cannot tell an arm reaching forward from one reaching back. On the
@@ -94,15 +107,36 @@ def base_rotation() -> Tensor:
     return torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 
-def hypothesis_rotations(count: int) -> Tensor:
-    """[H, 3, 3] base rotation turned about the camera's vertical by 2 pi k / H."""
+def pitch_rotation(pitch: float) -> Tensor:
+    """Rotation about the camera's x axis taking camera-up (0, -1, 0) to
+    ``(0, -cos pitch, -sin pitch)``: the up of a camera looking ``pitch`` radians down."""
+    c, s = math.cos(pitch), math.sin(pitch)
+    return torch.tensor([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def hypothesis_rotations(count: int, pitch: float = 0.0) -> Tensor:
+    """[H, 3, 3] base rotation turned about the vertical by 2 pi k / H; the vertical is the
+    camera's, tilted by ``pitch`` (radians, camera looking down)."""
     out = []
     for k in range(count):
         a = 2 * math.pi * k / count
         c, s = math.cos(a), math.sin(a)
         Ry = torch.tensor([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-        out.append(Ry @ base_rotation())
+        out.append(pitch_rotation(pitch) @ Ry @ base_rotation())
     return torch.stack(out)
+
+
+def landmark_pitch(world: np.ndarray, conf: np.ndarray, threshold: float) -> float | None:
+    """Camera pitch (radians, positive looking down) from world landmarks [F, P, 17, 3] (COCO
+    order, camera-aligned axes) and keypoint confidences [F, P, 17]: per person the median
+    direction of the hip centre above the ankle centre, then the median over people (robust to
+    one person sitting or lying). None without a confident sighting."""
+    legs = [T.LEFT_ANKLE, T.RIGHT_ANKLE, T.LEFT_HIP, T.RIGHT_HIP]
+    v = world[..., legs[2:], :].mean(-2) - world[..., legs[:2], :].mean(-2)  # [F, P, 3]
+    ok = (conf[..., legs] >= threshold).all(-1) & (np.abs(world[..., legs, :]).sum((-1, -2)) > 0)
+    angle = np.arctan2(-v[..., 2], -v[..., 1])
+    per = [float(np.median(angle[:, p][ok[:, p]])) for p in range(world.shape[1]) if ok[:, p].any()]
+    return float(np.median(per)) if per else None
 
 
 def initial_depth(target: Tensor, rest_kp: Tensor, focal: float, threshold: float) -> Tensor:
@@ -175,6 +209,16 @@ def bone_directions(points: Tensor) -> Tensor:
     return d / d.norm(dim=-1, keepdim=True).clamp_min(1e-6)
 
 
+def prior_shape(body, cfg: FitConfig) -> tuple[Tensor, Tensor]:
+    """The shape prior's mean [S] (in the fit's sigmoid space) and the shape [S] the stages
+    start from: ``cfg.shape_mean`` for both where it fits the body model's shape size, else 0.5
+    and the model's default shape."""
+    if cfg.shape_mean is not None and len(cfg.shape_mean) == body.shape_dim:
+        mean = torch.tensor(cfg.shape_mean, dtype=torch.float32)
+        return mean, mean
+    return torch.full((body.shape_dim,), 0.5), body.default_shape(1).float()[0]
+
+
 class _Problem:
     """Data shared by the stages: targets, camera, the keypoint model and its shape terms."""
 
@@ -188,7 +232,8 @@ class _Problem:
         self.names = tuple(body.joint_names)
         self.F, self.P = target.shape[:2]
         self.J = len(self.names)
-        shape0 = body.default_shape(self.P).float()
+        self.shape_mean, start = prior_shape(body, cfg)
+        shape0 = start.expand(self.P, -1)
         self.M0, self.joints0 = (x.detach() for x in self.model.shape_terms(shape0))
         self.axes = T.flexion_axes(self.joints0[0], self.names)
         self.shape_terms = T.LinearisedShape(self.model)
@@ -199,6 +244,12 @@ class _Problem:
             seen = _with_centres(seen[..., None])[..., 0]
             self.bones = bone_directions(w)
             self.bone_weights = seen[..., _BONE_FROM] * seen[..., _BONE_TO]  # [F, P, B]
+        self.pitch = 0.0  # radians, camera looking down; the ground normal's and hypotheses' start
+        if world is not None and cfg.pitch_from_landmarks:
+            xy = target[..., :2].numpy()  # hips and ankles cut off by the frame are guesses
+            inside = (xy >= 0).all(-1) & (xy[..., 0] < size[1]) & (xy[..., 1] < size[0])
+            pitch = landmark_pitch(np.asarray(world), np.where(inside, target[..., 2].numpy(), 0.0), cfg.keypoint_threshold)
+            self.pitch = float(np.clip(pitch, -cfg.max_pitch, cfg.max_pitch)) if pitch is not None else 0.0
 
     def keypoints(self, M: Tensor, joints: Tensor, rot: Tensor, transl: Tensor) -> Tensor:
         """Keypoints [..., F, P, 17, 3] for rotations [..., F, P, J, 3, 3] (shape terms per P)."""
@@ -225,7 +276,7 @@ def _translation_for(prob: _Problem, R: Tensor, depth: Tensor) -> Tensor:
 def _global_stage(prob: _Problem, depth: Tensor) -> tuple[Tensor, Tensor]:
     """Best root rotation [F, P, 3, 3] and translation [F, P, 3] over orientation hypotheses."""
     cfg, H = prob.cfg, prob.cfg.hypotheses
-    Rh = hypothesis_rotations(H)[:, None, None].expand(H, prob.F, prob.P, 3, 3)
+    Rh = hypothesis_rotations(H, prob.pitch)[:, None, None].expand(H, prob.F, prob.P, 3, 3)
     t = _translation_for(prob, Rh, depth).detach().requires_grad_(True)
     delta = torch.zeros(H, prob.F, prob.P, 3, requires_grad=True)
     body_pose = torch.zeros(H, prob.F, prob.P, prob.J - 1, 3)
@@ -267,7 +318,7 @@ def _losses(prob: _Problem, state: dict[str, Tensor], R0: Tensor, exact: bool = 
         loss = loss + cfg.w_bones_3d * ((1 - cos) * prob.bone_weights).sum() / prob.bone_weights.sum().clamp_min(1)
     loss = loss + cfg.w_pose * body.pow(2).sum((-1, -2)).mean()
     loss = loss + cfg.w_limits * T.joint_limit_penalty(full, prob.axes).mean()
-    loss = loss + cfg.w_shape * (shape - 0.5).pow(2).sum(-1).mean()
+    loss = loss + cfg.w_shape * (shape - prob.shape_mean).pow(2).sum(-1).mean()
     if prob.F > 1:
         loss = loss + cfg.w_temporal_pose * (body[1:] - body[:-1]).pow(2).sum((-1, -2)).mean()
         loss = loss + cfg.w_temporal_pose * (R[1:] - R[:-1]).pow(2).sum((-1, -2)).mean()
@@ -288,10 +339,10 @@ def _refine(prob: _Problem, R0: Tensor, t0: Tensor) -> tuple[Tensor, Tensor, Ten
     cfg = prob.cfg
     state = {
         "root": torch.zeros(prob.F, prob.P, 3), "body": torch.zeros(prob.F, prob.P, prob.J - 1, 3),
-        "t": t0.clone(), "shape": torch.zeros(prob.P, prob.model.body.shape_dim),
-        "normal": torch.tensor([0.0, -1.0, 0.0]), "offset": torch.zeros(()),
+        "t": t0.clone(), "shape": torch.logit(prob.shape_mean.clamp(1e-3, 1 - 1e-3)).expand(prob.P, -1).clone(),
+        "normal": pitch_rotation(prob.pitch) @ torch.tensor([0.0, -1.0, 0.0]), "offset": torch.zeros(()),
     }  # fmt: skip
-    with torch.no_grad():  # plane through the median lower ankle, normal = camera up
+    with torch.no_grad():  # plane through the median lower ankle, normal = the camera's up
         kp = prob.keypoints(prob.M0, prob.joints0, T.rotation_stack(R0, state["body"]), t0)
         h, ok = T.lowest_ankle_height(kp, prob.target[..., 2], state["normal"], state["offset"], cfg.keypoint_threshold)
         state["offset"] = -h[ok].median() if ok.any() else torch.zeros(())

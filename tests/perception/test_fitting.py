@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from multiply.body.anny_body import ADULT_PHENOTYPES
 from multiply.body.rotations import axis_angle_to_matrix
 from multiply.perception import fit_terms as T
 from multiply.perception.fitting import (
@@ -66,7 +67,9 @@ def _scene(anny, F: int = 4):
         pose[:, p, names.index("right_hip"), 0] = 0.4 * torch.sin(phase + p)
         pose[:, p, names.index("left_knee"), 0] = 0.5
         pose[:, p, names.index("right_elbow"), 2] = 0.5
-    shape = torch.full((2, 6), 0.5)
+    # The fit's prior shape: from 2D keypoints alone a taller person farther away looks the
+    # same, so only a person of the prior's stature can be recovered in scale.
+    shape = torch.tensor(ADULT_PHENOTYPES).expand(2, -1).clone()
     transl = torch.zeros(F, 2, 3)
     transl[:, 0] = torch.tensor([-0.7, 0.25, 4.0]) + torch.linspace(0, 0.2, F)[:, None] * torch.tensor([1.0, 0, 0])
     transl[:, 1] = torch.tensor([0.8, 0.25, 5.0])
@@ -187,3 +190,74 @@ def test_trunk_tilt_is_the_squared_angle_for_small_tilts_and_bounded_for_large()
     straight, crouch = float(T.trunk_tilt(_coco_body(0.3), rho, 0.3)), float(T.trunk_tilt(_coco_body(0.3, knee=1.0), rho, 0.3))
     assert crouch < 0.01 * straight
 
+
+
+def test_landmark_pitch_reads_the_camera_pitch_from_standing_people() -> None:
+    from multiply.perception.fitting import landmark_pitch, pitch_rotation
+
+    pitch = 0.12  # camera looking 7 degrees down: world up is tilted towards the camera
+    Rp = pitch_rotation(pitch)
+    body = torch.stack([_coco_body(0.1) for _ in range(3)])  # [P, 17, 3], Z up
+    to_camera = Rp @ base_rotation()  # body up -> the pitched camera's up
+    world = (body @ to_camera.T)[None].expand(5, -1, -1, -1).clone()  # [F, P, 17, 3]
+    world[:, 2] = body[2] @ base_rotation().T @ pitch_rotation(1.4).T  # one person lying down
+    conf = np.ones((5, 3, 17), np.float32)
+    assert landmark_pitch(world.numpy(), conf, 0.3) == pytest.approx(pitch, abs=1e-5)  # the median ignores the lying one
+    assert pitch_rotation(pitch) @ torch.tensor([0.0, -1.0, 0.0]) == pytest.approx(
+        torch.tensor([0.0, -math.cos(pitch), -math.sin(pitch)]))
+    conf[..., 15] = 0.1  # no confident left ankle anywhere
+    assert landmark_pitch(world.numpy(), conf, 0.3) is None
+
+
+def test_a_pitched_camera_puts_people_on_the_right_floor(anny) -> None:
+    """Two people on one floor, 4 and 5 m away, seen by a camera looking 8 degrees down. With
+    the pitch read from the world landmarks the fitted floor tilts with the camera and both
+    are placed at their depths; started level (the old fit) the floor stays level."""
+    from types import SimpleNamespace
+
+    from multiply.perception.fitting import pitch_rotation
+    from multiply.perception.keypoints import COCO_FROM_BLAZEPOSE
+
+    shape, pose, transl = _scene(anny)
+    pose[:, :, anny.joint_names.index("left_knee"), 0] = 0.0  # both standing straight
+    transl[:, :, 1] = 0.0
+    kp_level = _keypoints(anny, shape, pose, transl)
+    pitch = math.radians(8.0)
+    Rp = pitch_rotation(pitch)
+    pivot = torch.tensor([0.0, 0.0, 4.5])  # pitch the scene about a point between them
+    kp3 = (kp_level - pivot) @ Rp.T + pivot
+    cam = Camera.from_focal(512.0, 512, 512)
+    uv, _ = cam.project(kp3)
+    target = torch.cat([uv, torch.ones(*uv.shape[:-1], 1)], -1).numpy()
+    world = np.zeros((*kp3.shape[:2], 33, 3), np.float32)
+    world[..., COCO_FROM_BLAZEPOSE, :] = (kp3 - kp3[..., [11, 12], :].mean(-2, keepdim=True)).numpy()
+    per = SimpleNamespace(keypoints=target, world_landmarks=world)
+    true_up = Rp @ torch.tensor([0.0, -1.0, 0.0])
+
+    def floor_and_depth(cfg: FitConfig) -> tuple[float, float]:
+        fit = fit_bodies_detailed(per, cam, anny, cfg)
+        got = _keypoints(anny, fit.init.shape, fit.init.pose, fit.init.translation)
+        angle = math.degrees(math.acos(min(1.0, float(torch.from_numpy(fit.ground[:3]).float() @ true_up))))
+        return angle, float((got[..., 2] - kp3[..., 2]).mean((0, 2)).abs().max())
+
+    level_angle, level_depth = floor_and_depth(FitConfig(iterations=150, pitch_from_landmarks=False))
+    angle, depth = floor_and_depth(FitConfig(iterations=150))
+    # Measured: floor 6.7 -> 0.03 degrees off, the worse person's mean depth error 0.17 -> 0.03 m.
+    assert level_angle > 6.0 and angle < 1.5, (level_angle, angle)
+    assert depth < 0.5 * level_depth and depth < 0.08, (depth, level_depth)
+
+
+def test_the_shape_prior_is_an_average_adult(anny) -> None:
+    """Anny's all-0.5 phenotypes are a teenager; the fit's prior is a 1.70 m adult."""
+    from multiply.perception.fitting import prior_shape
+
+    def stature(shape: torch.Tensor) -> float:
+        verts, _ = anny.rest(shape[None])
+        return float(verts[0, :, 2].max() - verts[0, :, 2].min())
+
+    mean, start = prior_shape(anny, FitConfig())
+    assert torch.equal(mean, start) and torch.allclose(mean, torch.tensor(ADULT_PHENOTYPES))
+    assert stature(mean) == pytest.approx(1.70, abs=0.02)
+    assert stature(anny.default_shape(1)[0]) < 1.65  # what the prior had been
+    mean, start = prior_shape(anny, FitConfig(shape_mean=(0.5,) * 3))  # does not fit Anny's 6
+    assert torch.equal(mean, torch.full((6,), 0.5)) and torch.equal(start, anny.default_shape(1)[0])
