@@ -350,6 +350,10 @@ def _fit_bodies(
             return json.loads(str(saved["summary"]))
         return None
     path.unlink(missing_ok=True)
+    # The bodies the run starts from (perception's fit, or the perturbed --init-from truth),
+    # for scoring what the optimisation adds (`multiply bench` scores them for raw videos).
+    init = data.init
+    np.savez(out_dir / "initial_bodies.npz", shape=init.shape.numpy(), pose=init.pose.numpy(), translation=init.translation.numpy())
     segmented = _uses_segmenter(opts)
     config = preset.fit_segmented if segmented else preset.fit
     if not opts.body_fit or config.iterations <= 0 or (segmented and data.keypoints is None):

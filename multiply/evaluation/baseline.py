@@ -29,8 +29,11 @@ def write_initial_bodies(gt_dir: Path, out: Path, noise: float = 1.0, seed: int 
     return write_bodies(gt_dir, out, init, {"baseline": "initial_bodies", "init_noise": noise, "seed": seed})
 
 
-def write_bodies(gt_dir: Path, out: Path, init: BodyInit, report: dict) -> Path:
-    """Write naked Anny bodies ``init`` (all frames of ``gt_dir``) to ``out`` as a reconstruction."""
+def write_bodies(gt_dir: Path, out: Path, init: BodyInit, report: dict, cameras: Path | None = None) -> Path:
+    """Write naked Anny bodies ``init`` (all frames of ``gt_dir``) to ``out`` as a reconstruction.
+
+    ``cameras``: the ``cameras.json`` of the frame ``init`` lives in (a raw-video run's camera
+    frame), copied to ``out`` and used for the masks; default the ground truth's world."""
     gt_dir, out = Path(gt_dir), Path(out)
     F = init.pose.shape[0]
     body = load_body_model("anny")
@@ -56,7 +59,9 @@ def write_bodies(gt_dir: Path, out: Path, init: BodyInit, report: dict) -> Path:
         joints=posed.joints.reshape(F, P, -1, 3).numpy(), keypoints=posed.keypoints.reshape(F, P, -1, 3).numpy(),
         frame_ids=frames, person_ids=np.array(ids), joint_names=np.array(body.joint_names), body_model=np.array(body.name),
     )
-    cams = json.loads((gt_dir / "cameras.json").read_text())
+    cams = json.loads(((cameras or gt_dir / "cameras.json")).read_text())
+    if cameras is not None:
+        (out / "cameras.json").write_text(json.dumps(cams))
     for f in range(F):
         cam = Camera.from_dict({**cams["frames"][f], "width": cams["width"], "height": cams["height"]})
         frags = rasterize([torch.from_numpy(verts[f, p]) for p in range(P)], [body.faces] * P, cam)

@@ -476,3 +476,30 @@ def test_reconstruction_in_its_own_camera_frame_is_moved_and_matched_by_position
     off = evaluate(write(tmp_path / "off", [0.0, 0.0, 0.05]), scene / "gt", max_frames=2)  # 5 cm deeper
     assert off["mpjpe_mm"] == pytest.approx(50.0, abs=0.1)
     assert off["aligned"]["mpjpe_mm"] == pytest.approx(0.0, abs=0.05)
+
+
+def test_bodies_in_a_camera_frame_score_like_the_same_bodies_in_the_world(scene: Path, body, tmp_path: Path) -> None:
+    """``write_bodies`` with the cameras of the frame the bodies live in (a raw-video run's
+    identity camera) scores exactly like the same bodies written in the ground truth's world."""
+    from multiply.body.rotations import axis_angle_to_matrix
+    from multiply.evaluation.baseline import write_bodies
+    from multiply.perception.fit_terms import matrix_to_axis_angle
+    from multiply.training.bodies import BodyInit
+
+    params = np.load(scene / "gt" / "body_params.npz")
+    world = BodyInit(*(torch.from_numpy(params[k]) for k in ("shape", "pose", "translation")))
+    cams = json.loads((scene / "gt" / "cameras.json").read_text())
+    Rc, tc = torch.tensor(cams["frames"][0]["R"]), torch.tensor(cams["frames"][0]["t"])
+    with torch.no_grad():
+        j0 = body.rest(world.shape)[1][:, 0]  # [P, 3] root joint at rest
+    pose = world.pose.clone()
+    pose[:, :, 0] = matrix_to_axis_angle(Rc @ axis_angle_to_matrix(world.pose[:, :, 0]))
+    translation = (j0 + world.translation) @ Rc.T + tc - j0
+    camera_frame = {**cams, "frames": [{**f, "R": np.eye(3).tolist(), "t": [0.0, 0.0, 0.0]} for f in cams["frames"]]}
+    (tmp_path / "cameras.json").write_text(json.dumps(camera_frame))
+    a = evaluate(write_bodies(scene / "gt", tmp_path / "world", world, {}), scene / "gt")
+    b = evaluate(write_bodies(scene / "gt", tmp_path / "camera", BodyInit(world.shape, pose, translation), {}, tmp_path / "cameras.json"), scene / "gt")
+    assert (tmp_path / "camera" / "cameras.json").is_file() and not (tmp_path / "world" / "cameras.json").exists()
+    for k in ("v_iou", "chamfer_cm", "mpjpe_mm", "seg_iou"):
+        assert a[k] == pytest.approx(b[k], abs=2e-3), (k, a[k], b[k])
+    assert a["v_iou"] > 0.5 and a["mpjpe_mm"] < 1.0  # the true bodies, naked against the clothed truth
