@@ -3,16 +3,19 @@
 Per track: one body shape for the clip, a pose and a translation per frame, found by Adam on
 the robust reprojection of the body model's COCO-17 keypoints (Geman-McClure, ``rho`` = 100 px
 at a 1000-px long side, as in the official preprocessing), a pose prior (L2 to the rest pose
-and hinge limits on knees and elbows), a shape prior (towards the mean human), temporal
+and hinge limits on knees and elbows), a shape prior (towards an average adult), temporal
 smoothness, and a shared ground plane that the lower ankle of every person rests on. All
 frames and people are one batch.
 
+0. Camera pitch from the world landmarks (:func:`landmark_pitch`): the vertical that the
+   orientation hypotheses and the ground plane start from.
 1. Depth from scale: each person's distance starts at ``focal * bone length / pixel length``
-   from the confident limb and torso segments; x, y put the hips under the detected hips.
-2. Orientation hypotheses: the body's up (+Z) goes to the camera's up (-Y) and its front (-Y)
-   towards the camera (-Z), turned about the vertical by 0, 90, 180, 270 degrees; a short fit
-   of root rotation and translation scores each, and a per-person Viterbi pass picks one per
-   frame with a penalty for switching.
+   from the confident limb and torso segments of the prior's body; x, y put the hips under
+   the detected hips.
+2. Orientation hypotheses: the body's up (+Z) goes to the camera's up (-Y) tilted by the pitch
+   and its front (-Y) towards the camera (-Z), turned about that vertical by 0, 90, 180, 270
+   degrees; a short fit of root rotation and translation scores each, and a per-person
+   Viterbi pass picks one per frame with a penalty for switching.
 3. Joint refinement of everything for ``iterations`` steps.
 
 The world frame is the camera frame (``R = I``, ``t = 0``); a camera with another pose gets
