@@ -23,6 +23,7 @@ import argparse
 import dataclasses
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import torch
@@ -35,6 +36,7 @@ from scipy.optimize import linear_sum_assignment
 from multiply.body import load_body_model
 from multiply.perception import camera_for, perceive
 from multiply.perception.fitting import FitConfig, fit_bodies_detailed
+from multiply.perception.keypoints import COCO_FROM_BLAZEPOSE
 from multiply.training.bodies import BodyInit
 from multiply.video.decode import decode
 
@@ -46,6 +48,9 @@ def main() -> None:
     ap.add_argument("--scene", type=Path, required=True, help="a `multiply synth` directory")
     ap.add_argument("--focal", type=float, required=True, help="focal length in pixels of the video")
     ap.add_argument("--variant", action="append", default=[], help="fit overrides, e.g. w_bones_3d=1")
+    ap.add_argument("--truth-keypoints", action="store_true",
+                    help="fit the ground truth's exact COCO keypoints and 3D landmarks instead of perception's "
+                         "(what the fit reaches when the detections are perfect: monocular scale only)")
     args = ap.parse_args()
     body = load_body_model("anny")
     gt = np.load(args.scene / "gt" / "body_params.npz")
@@ -54,7 +59,7 @@ def main() -> None:
     truth = joints(body, BodyInit(*(torch.tensor(gt[k]).float() for k in ("shape", "pose", "translation")))) @ R.T + t
     frames = decode(args.scene / "video.mp4").frames
     P = truth.shape[1]
-    per = perceive(frames, P)
+    per = truth_perception(args.scene, R, t) if args.truth_keypoints else perceive(frames, P)
     camera = camera_for(frames.shape[1], frames.shape[2], args.focal)
     half = truth.shape[0] // 2
     centre = lambda J: J[:, :, TORSO].mean(2)  # noqa: E731
@@ -77,6 +82,17 @@ def main() -> None:
         tall = [round(float(stature(body, fit.init.shape)[a] / truth_stature[b]), 3) for a, b in pair]
         print(f"{line} reprojection {np.nanmean(fit.reprojection_px):.2f} px floor {floor:.1f} deg"
               f" pelvis depth error {depth} mm stature / truth {tall}", flush=True)
+
+
+def truth_perception(scene: Path, R: np.ndarray, t: np.ndarray) -> SimpleNamespace:
+    """The ground truth's COCO keypoints as a perception: pixels with confidence 1, and
+    hip-centred 3D landmarks in the camera frame (BlazePose's world-landmark layout)."""
+    kp = np.load(scene / "gt" / "keypoints.npz")
+    uv, k3 = kp["coco2d"], kp["coco3d"] @ R.T + t
+    world = np.zeros((*k3.shape[:2], 33, 3), np.float32)
+    world[..., COCO_FROM_BLAZEPOSE, :] = k3 - k3[..., [11, 12], :].mean(-2, keepdims=True)
+    return SimpleNamespace(keypoints=np.concatenate([uv, np.ones((*uv.shape[:-1], 1))], -1).astype(np.float32),
+                           world_landmarks=world)
 
 
 def stature(body, shape: torch.Tensor) -> np.ndarray:
