@@ -107,7 +107,9 @@ def run_case(case: Case, work: Path) -> list[dict]:
         "peak_rss_mb": rep["peak_rss_mb"], "steps": rep["steps"], "device": rep["device"],
         "final_confidence": rep["confidence"][-1]["confidence"] if rep.get("confidence") else None,
     }
-    if case.raw and (out / "initial_bodies.npz").is_file():  # what perception's body fit alone scores
+    # What perception's body fit alone scores. Its person ids are track ids, not the truth's:
+    # "init_from": None in the report makes the evaluation match people by position, as for the run.
+    if case.raw and (out / "initial_bodies.npz").is_file():
         import numpy as np
         import torch
 
@@ -116,7 +118,7 @@ def run_case(case: Case, work: Path) -> list[dict]:
 
         saved = np.load(out / "initial_bodies.npz")
         init = BodyInit(*(torch.from_numpy(saved[k]) for k in ("shape", "pose", "translation")))
-        base = write_bodies(scene_dir / "gt", scene_dir / "initial_bodies_raw", init, {"baseline": "perception fit"}, out / "cameras.json")
+        base = write_bodies(scene_dir / "gt", scene_dir / "initial_bodies_raw", init, {"baseline": "perception fit", "options": {"init_from": None}}, out / "cameras.json")
         rows.append(_row(case, "initial bodies (perception fit)", evaluate(base, scene_dir / "gt"), {}))
     rows.append(_row(case, case.method, metrics, extra))
     return rows
