@@ -74,10 +74,11 @@ METRICS = ("v_iou", "chamfer_cm", "p2s_cm", "nc", "psnr", "ssim", "lpips", "mpjp
 
 def run_case(case: Case, work: Path) -> list[dict]:
     """Run one case; returns the baseline row (once per scene) and the method row."""
-    from multiply.evaluation.baseline import write_initial_bodies
+    from multiply.evaluation.baseline import write_bodies, write_initial_bodies
     from multiply.evaluation.protocol import evaluate
     from multiply.pipeline import ReconstructOptions, reconstruct
     from multiply.synthetic import synth
+    from multiply.training.bodies import load_bodies
 
     scene_dir = work / case.scene
     if not (scene_dir / "gt" / "body_params.npz").is_file():
@@ -110,15 +111,8 @@ def run_case(case: Case, work: Path) -> list[dict]:
     # What perception's body fit alone scores. Its person ids are track ids, not the truth's:
     # "init_from": None in the report makes the evaluation match people by position, as for the run.
     if case.raw and (out / "initial_bodies.npz").is_file():
-        import numpy as np
-        import torch
-
-        from multiply.evaluation.baseline import write_bodies
-        from multiply.training.bodies import BodyInit
-
-        saved = np.load(out / "initial_bodies.npz")
-        init = BodyInit(*(torch.from_numpy(saved[k]) for k in ("shape", "pose", "translation")))
-        base = write_bodies(scene_dir / "gt", scene_dir / "initial_bodies_raw", init, {"baseline": "perception fit", "options": {"init_from": None}}, out / "cameras.json")
+        base = write_bodies(scene_dir / "gt", scene_dir / "initial_bodies_raw", load_bodies(out / "initial_bodies.npz"),
+                            {"baseline": "perception fit", "options": {"init_from": None}}, out / "cameras.json")
         rows.append(_row(case, "initial bodies (perception fit)", evaluate(base, scene_dir / "gt"), {}))
     rows.append(_row(case, case.method, metrics, extra))
     return rows

@@ -166,6 +166,7 @@ def _initialise(decoded, opts: ReconstructOptions, max_side: int):
 def _optimise_and_export(data, person_ids, preset, opts, device, out_dir, report, cancel, timings) -> Reconstruction:
     from multiply.body import load_body_model
     from multiply.export import reconstruction as export
+    from multiply.training.bodies import save_bodies
     from multiply.training.build import build_scene
     from multiply.training.trainer import Trainer
 
@@ -178,6 +179,9 @@ def _optimise_and_export(data, person_ids, preset, opts, device, out_dir, report
     if prior_note is not None:
         timings["mask_prior"] = time.perf_counter() - t0
     if fresh:
+        # The bodies the run starts from (perception's fit, or the perturbed --init-from truth),
+        # for scoring what the optimisation adds (`multiply bench` scores them for raw videos).
+        save_bodies(out_dir / "initial_bodies.npz", data.init)
         t0 = time.perf_counter()
         initial = _initial_masks(body, data, preset, opts)
         timings["initial_masks"] = time.perf_counter() - t0
@@ -339,21 +343,16 @@ def _fit_bodies(
     body, data, preset, opts: ReconstructOptions, out_dir: Path, fresh: bool, timings: dict, on_step=None
 ) -> dict | None:
     """Fit the initial bodies to the masks (``data.init`` replaced); kept in body_fit.npz for a resume."""
-    from multiply.training.bodies import BodyInit
+    from multiply.training.bodies import load_bodies, save_bodies
     from multiply.training.silhouette import fit_to_masks
 
     path = out_dir / "body_fit.npz"
     if not fresh:
         if path.is_file():  # the checkpoint was built on these bodies
-            saved = np.load(path)
-            data.init = BodyInit(*(torch.from_numpy(saved[k]) for k in ("shape", "pose", "translation")))
-            return json.loads(str(saved["summary"]))
+            data.init = load_bodies(path)
+            return json.loads(str(np.load(path)["summary"]))
         return None
     path.unlink(missing_ok=True)
-    # The bodies the run starts from (perception's fit, or the perturbed --init-from truth),
-    # for scoring what the optimisation adds (`multiply bench` scores them for raw videos).
-    init = data.init
-    np.savez(out_dir / "initial_bodies.npz", shape=init.shape.numpy(), pose=init.pose.numpy(), translation=init.translation.numpy())
     segmented = _uses_segmenter(opts)
     config = preset.fit_segmented if segmented else preset.fit
     if not opts.body_fit or config.iterations <= 0 or (segmented and data.keypoints is None):
@@ -366,8 +365,7 @@ def _fit_bodies(
         "inside_px": res.inside_px, "cover_px": res.cover_px,
     }
     data.init = res.init
-    np.savez(path, shape=res.init.shape.numpy(), pose=res.init.pose.numpy(), translation=res.init.translation.numpy(),
-             summary=json.dumps(summary))
+    save_bodies(path, res.init, summary=json.dumps(summary))
     return summary
 
 

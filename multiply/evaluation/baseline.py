@@ -8,6 +8,7 @@ same protocol scores both.
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -59,9 +60,9 @@ def write_bodies(gt_dir: Path, out: Path, init: BodyInit, report: dict, cameras:
         joints=posed.joints.reshape(F, P, -1, 3).numpy(), keypoints=posed.keypoints.reshape(F, P, -1, 3).numpy(),
         frame_ids=frames, person_ids=np.array(ids), joint_names=np.array(body.joint_names), body_model=np.array(body.name),
     )
-    cams = json.loads(((cameras or gt_dir / "cameras.json")).read_text())
+    cams = json.loads((cameras or gt_dir / "cameras.json").read_text())
     if cameras is not None:
-        (out / "cameras.json").write_text(json.dumps(cams))
+        shutil.copyfile(cameras, out / "cameras.json")
     for f in range(F):
         cam = Camera.from_dict({**cams["frames"][f], "width": cams["width"], "height": cams["height"]})
         frags = rasterize([torch.from_numpy(verts[f, p]) for p in range(P)], [body.faces] * P, cam)

@@ -7,7 +7,10 @@ touches that frame's rows. The initial values are kept as buffers for the pose p
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
+import numpy as np
+import torch
 from torch import Tensor, nn
 
 from multiply.body.base import BodyModel, BodyOutput, canonical_body
@@ -21,6 +24,18 @@ class BodyInit:
     shape: Tensor  # [P, S]
     pose: Tensor  # [F, P, J, 3]
     translation: Tensor  # [F, P, 3]
+
+
+def save_bodies(path: Path, init: BodyInit, **extra) -> None:
+    """``init`` (CPU tensors) as ``shape``, ``pose``, ``translation`` in an ``.npz``, with
+    ``extra`` arrays beside them."""
+    np.savez(path, shape=init.shape.numpy(), pose=init.pose.numpy(), translation=init.translation.numpy(), **extra)
+
+
+def load_bodies(path: Path) -> BodyInit:
+    """The :class:`BodyInit` of a :func:`save_bodies` file."""
+    saved = np.load(path)
+    return BodyInit(*(torch.from_numpy(saved[k]) for k in ("shape", "pose", "translation")))
 
 
 class BodyParams(nn.Module):
