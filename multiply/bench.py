@@ -251,6 +251,9 @@ def render_table(rows: list[dict]) -> str:
     lines += _seed_tables(all_rows)
     lines += ["", "## Other benchmark scripts", "",
               "Each prints its figures; run them from the repository root.", "",
+              "* `benchmarks/scale_ambiguity_ceiling.py`: the camera-space V-IoU that exact meshes keep",
+              "  when scaled about the camera centre (their image unchanged): what one view allows a",
+              "  raw-video reconstruction whose depth is off by 1 + e (docs/perception.md).",
               "* `benchmarks/cost_scaling.py`: how a preview run's cost grows with frames, people and",
               "  resolution (`benchmarks/cost_scaling.json`, plot below).",
               "* `benchmarks/speedup.py`: the preview run against an older commit, side by side",

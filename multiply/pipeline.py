@@ -47,7 +47,7 @@ class ReconstructOptions:
     checkpoint_every: int | None = None  # checkpoint interval (steps); else $MULTIPLY_CHECKPOINT_EVERY or the preset
     prompting: bool = True  # progressive re-prompting of the segmenter (paper 3.3)
     alternation: bool = True  # confidence-guided alternating updates (paper 3.4)
-    contact: bool = True  # depth-order and interpenetration refinement stages (paper 3.5)
+    contact: bool = True  # depth-order and interpenetration refinement stages (paper 3.5), and the body fit's interpenetration term if enabled
     keypoints: bool = False  # keypoint term in the rendering stages too (the body fit always uses detections)
     body_fit: bool = True  # fit the initial bodies to the masks before training (multiply.training.silhouette)
     refine_bodies: bool = True  # False: no stage moves the bodies (poses you trust, e.g. motion capture)
@@ -355,6 +355,8 @@ def _fit_bodies(
     path.unlink(missing_ok=True)
     segmented = _uses_segmenter(opts)
     config = preset.fit_segmented if segmented else preset.fit
+    if not opts.contact:  # the inter-person terms go together (the ablation's row (c) adds them all)
+        config = dataclasses.replace(config, w_interpenetration=0.0)
     if not opts.body_fit or config.iterations <= 0 or (segmented and data.keypoints is None):
         return None
     t0 = time.perf_counter()

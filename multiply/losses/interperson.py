@@ -29,3 +29,23 @@ def depth_order(depth_p: Tensor, depth_q: Tensor, mask_p: Tensor, visible_q: Ten
 def interpenetration(sdf_of_other: Tensor) -> Tensor:
     """Mean penetration depth relu(-sdf) of one person's vertices inside another person."""
     return torch.relu(-sdf_of_other).mean()
+
+
+def penetration_depth(points: Tensor, surface: Tensor, normals: Tensor, nearest: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """Depth [B, N] by which ``points`` [B, N, 3] lie inside a closed surface given by samples.
+
+    ``surface`` [B, M, 3] are points on the other body with outward unit ``normals`` [B, M, 3].
+    The signed distance of a point is approximated by ``(x - s) . n`` for its nearest sample
+    ``s``: exact on a plane, good to about the sample spacing on a body, and positive (not
+    penalised) for a point so deep that its nearest sample lies on the far side, so only
+    penetrations up to about half a limb's thickness are seen. The nearest samples are chosen
+    without gradient (``nearest`` [B, N] can pass indices from an earlier call, they change
+    slowly); the depth is differentiable in both point sets. Returns ``(relu(-signed), nearest)``.
+    """
+    if nearest is None:
+        with torch.no_grad():
+            nearest = torch.cdist(points, surface).argmin(-1)
+    idx = nearest[..., None].expand(-1, -1, 3)
+    s = torch.gather(surface, 1, idx)
+    n = torch.gather(normals, 1, idx)
+    return torch.relu(-((points - s) * n).sum(-1)), nearest

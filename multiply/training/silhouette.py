@@ -16,8 +16,11 @@ at once, in a few seconds, with two 2D chamfer terms between the projected body 
 plus, when 2D keypoint detections are given, their Geman-McClure reprojection error (it fixes
 limbs in front of the body, which the silhouette cannot see), temporal smoothness (second
 differences of pose and translation over frames), a pose prior towards the initial estimate
-and a shape prior. Distances are in units of the image's
-longer side, so the weights do not depend on resolution. All frames and people are one batch.
+and a shape prior. Optionally (``w_interpenetration``, off by default), with several people,
+**interpenetration**: the vertices of one body that lie inside another (signed distance to the
+other body's nearest vertex along its normal, :func:`multiply.losses.interperson.penetration_depth`)
+are pushed out. Distances are in units of the image's longer side, so the weights do not
+depend on resolution. All frames and people are one batch.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from torch import Tensor
 
 from multiply.body.base import BodyModel
 from multiply.body.lbs import add_translation, forward_kinematics, skin, tree_levels
+from multiply.losses.interperson import penetration_depth
 from multiply.losses.terms import (
     keypoints_2d,
     pose_prior,
@@ -41,6 +45,7 @@ from multiply.losses.terms import (
     translation_prior,
 )
 from multiply.rendering.camera import Camera
+from multiply.rendering.raster import vertex_normals
 from multiply.training.bodies import BodyInit
 
 
@@ -64,6 +69,14 @@ class SilhouetteFitConfig:
     w_keypoints: float = 1.0  # 2D keypoint reprojection, when detections are given
     rho_keypoints: float = 0.05  # Geman-McClure scale of the keypoint term, fraction of the long side
     min_pixels: int = 20  # a person with a smaller mask in a frame is not fitted there
+    # Squared penetration depth / penetration_scale^2, per ordered pair of people. Off: on the
+    # raw-video hugs it removed the overlap of the keypoint fit (2p 3.5 -> 0.02 l) but the poses
+    # got worse (3p MPJPE 140 -> 160-176 mm at weights 0.1-1): where BlazePose misreads people in
+    # contact, pushing them apart moves the wrong parts (docs/design.md, Body fit).
+    w_interpenetration: float = 0.0
+    penetration_scale: float = 0.02  # metres
+    penetration_points: int = 500  # vertices of each body tested against the others (of the fixed subset)
+    nearest_every: int = 5  # iterations between nearest-vertex searches of the penetration term
     seed: int = 0
 
 
@@ -136,7 +149,10 @@ def fit_to_masks(
     cams = cameras.to(dev)
     history: list[float] = []
     inside_px = cover_px = float("nan")
-    for _ in range(cfg.iterations):
+    use_pen = P > 1 and cfg.w_interpenetration > 0
+    faces = body.faces.to(dev)
+    pen_nearest: dict[tuple[int, int], Tensor] = {}
+    for it in range(cfg.iterations):
         # LBS of the vertex subset only; the rest shape is computed once per person.
         rest_v, rest_j = body.rest(shape)  # [P, V, 3], [P, J, 3]
         J = rest_j.shape[1]
@@ -171,6 +187,24 @@ def fit_to_masks(
             + cfg.w_shape_prior * shape_prior(shape, shape0)
             + cfg.w_translation_prior * translation_prior(transl, transl0)
         )
+        if use_pen:
+            normals = torch.stack([vertex_normals(rest_v[p], faces)[vidx[:n_sil]] for p in range(P)])
+            A_rot = A.clone()
+            A_rot[..., :3, 3] = 0.0
+            sub_n = normals[None].expand(Fn, -1, -1, -1).reshape(Fn * P, n_sil, 3)
+            posed_n = F.normalize(skin(sub_n, weights_sub[:n_sil], A_rot), dim=-1).reshape(Fn, P, n_sil, 3)
+            posed_v = skinned[:, :n_sil].reshape(Fn, P, n_sil, 3)
+            n_test = min(cfg.penetration_points, n_sil)
+            pen = posed_v.new_zeros(())
+            for p in range(P):
+                for q in range(P):
+                    if p != q:
+                        fresh = it % max(cfg.nearest_every, 1) == 0 or (p, q) not in pen_nearest
+                        depth, pen_nearest[p, q] = penetration_depth(
+                            posed_v[:, p, :n_test], posed_v[:, q], posed_n[:, q], None if fresh else pen_nearest[p, q]
+                        )
+                        pen = pen + (depth / cfg.penetration_scale).pow(2).mean()
+            loss = loss + cfg.w_interpenetration * pen
         if use_kp:
             kp3 = torch.einsum("kv,bvc->bkc", reg, skinned[:, n_sil:]).reshape(Fn, P * reg.shape[0], 3)
             kuv = cams.project(kp3)[0].reshape(Fn, P, -1, 2)

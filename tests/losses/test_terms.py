@@ -67,3 +67,35 @@ def test_priors():
     assert losses.pose_prior(pose, init).item() == pytest.approx(9 / 4)
     shape = torch.tensor([[0.5, 0.5], [0.8, 0.1]])
     assert losses.shape_prior(shape, torch.full((2, 2), 0.5)).item() == pytest.approx((0 + 0.09 + 0.16) / 2)
+
+
+def _sphere_samples(n: int = 4000) -> tuple[torch.Tensor, torch.Tensor]:
+    """Fibonacci points on the unit sphere, which are also their outward normals."""
+    i = torch.arange(n, dtype=torch.float64) + 0.5
+    z = 1 - 2 * i / n
+    phi = math.pi * (1 + 5**0.5) * i
+    r = (1 - z**2).sqrt()
+    pts = torch.stack([r * phi.cos(), r * phi.sin(), z], -1).float()
+    return pts, pts.clone()
+
+
+def test_penetration_depth_matches_the_exact_depth_inside_a_sphere():
+    from multiply.losses.interperson import penetration_depth
+
+    surface, normals = _sphere_samples()
+    gen = torch.Generator().manual_seed(0)
+    dirs = torch.nn.functional.normalize(torch.randn(200, 3, generator=gen), dim=-1)
+    radii = torch.rand(200, 1, generator=gen) * 0.9 + 0.6  # 0.6 .. 1.5: inside and outside
+    points = (dirs * radii)[None].requires_grad_(True)
+    depth, nearest = penetration_depth(points, surface[None], normals[None])
+    exact = torch.relu(1 - radii[:, 0])  # the oracle: a sphere's penetration depth is 1 - |x|
+    assert torch.allclose(depth[0], exact, atol=0.01), (depth[0] - exact).abs().max()
+    assert nearest.shape == (1, 200)
+    # The gradient pushes an inside point outwards (along -grad), and ignores outside points.
+    depth.sum().backward()
+    inside = radii[:, 0] < 0.99
+    radial = (points.grad[0] * dirs).sum(-1)
+    assert bool((radial[inside] < -0.9).all()) and bool((points.grad[0][radii[:, 0] > 1.01] == 0).all())
+    # Given indices are reused as they are (no new search).
+    again, same = penetration_depth(points.detach(), surface[None], normals[None], nearest)
+    assert same is nearest and torch.allclose(again, depth.detach())

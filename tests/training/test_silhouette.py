@@ -7,6 +7,8 @@ translations in the image plane back towards the truth. Run on one thread (small
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -103,3 +105,33 @@ def test_zero_iterations_returns_the_initialisation(body):
     truth = _truth(body)
     res = fit_to_masks(body, truth, _masks(body, truth, cams), cams, SilhouetteFitConfig(iterations=0))
     assert res.init is truth and res.losses == []
+
+
+def _overlap_litres(body: AnnyBody, init: BodyInit, frame: int) -> float:
+    import trimesh
+
+    from multiply.evaluation.geometry import intersection_volume_l
+
+    with torch.no_grad():
+        posed = body.forward(init.shape, init.pose[frame], init.translation[frame])
+    meshes = [trimesh.Trimesh(posed.vertices[p].numpy(), body.faces.numpy(), process=False) for p in range(P)]
+    return intersection_volume_l(meshes[0], meshes[1], pitch=0.02)
+
+
+def test_interpenetrating_bodies_are_pushed_apart(body):
+    """Two bodies 30 cm apart overlap by their arms and shoulders; with no data term (as in a raw-video fit
+    whose keypoints leave depth free) only the interpenetration term can separate them."""
+    cams = _cameras()
+    truth = _truth(body)
+    start = BodyInit(truth.shape.clone(), truth.pose.clone(), truth.translation.clone())
+    start.translation[:, 0, 0], start.translation[:, 1, 0] = -0.15, 0.15
+    masks = _masks(body, start, cams)
+    cfg = SilhouetteFitConfig(iterations=100, vertices=800, w_inside=0.0, w_cover=0.0, w_interpenetration=1.0)
+    before = _overlap_litres(body, start, 0)
+    assert before > 1.0, before
+    off = fit_to_masks(body, start, masks, cams, dataclasses.replace(cfg, w_interpenetration=0.0)).init
+    on = fit_to_masks(body, start, masks, cams, cfg).init
+    after_off, after_on = _overlap_litres(body, off, 0), _overlap_litres(body, on, 0)
+    print(f"overlap {before:.2f} l -> {after_off:.2f} l without the term, {after_on:.2f} l with it")
+    assert after_off > 0.8 * before
+    assert after_on < 0.1 * before
