@@ -121,7 +121,7 @@ def run_case(case: Case, work: Path) -> list[dict]:
 def _row(case: Case, method: str, metrics: dict, extra: dict) -> dict:
     return {"scene": case.scene, "method": method, "run_seed": case.run_seed, "case": asdict(case),
             "metrics": {k: metrics.get(k) for k in METRICS},
-            "aligned": metrics.get("aligned"), "per_person": metrics.get("per_person"), "notes": metrics.get("notes"), **extra}
+            "aligned": metrics.get("aligned"), "depth_aligned": metrics.get("depth_aligned"), "per_person": metrics.get("per_person"), "notes": metrics.get("notes"), **extra}
 
 
 def _key(row: dict) -> tuple:

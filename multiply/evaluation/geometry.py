@@ -60,6 +60,21 @@ def align_centroid(pred: trimesh.Trimesh, gt: trimesh.Trimesh) -> trimesh.Trimes
     return out
 
 
+def align_depth(pred: trimesh.Trimesh, gt: trimesh.Trimesh) -> trimesh.Trimesh:
+    """Copy of ``pred`` (camera frame) scaled about the camera centre so its surface centroid is
+    as far from the camera as ``gt``'s.
+
+    Scaling about the camera centre leaves every projection unchanged: it is the one degree of
+    freedom a single view cannot observe (a taller person farther away looks the same), so this
+    removes only what monocular scale leaves undetermined, not an image-plane error.
+    """
+    out = pred.copy()
+    d_pred = float(np.linalg.norm(pred.centroid))
+    if d_pred > 0:
+        out.apply_scale(float(np.linalg.norm(gt.centroid)) / d_pred)
+    return out
+
+
 def sample_surface(mesh: trimesh.Trimesh, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """``n`` area-uniform surface samples ``[n, 3]`` and the unit normals of their faces."""
     points, face_idx = trimesh.sample.sample_surface(mesh, n, seed=seed)

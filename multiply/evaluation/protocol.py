@@ -76,6 +76,18 @@ PROTOCOL = {
 PERSON_METRICS = (*GEOMETRY, "mpjpe_mm", "mve_mm", "cd_mm", "pcdr", *SEGMENTATION)
 SCENE_METRICS = (*GEOMETRY, *IMAGE_METRICS, "mpjpe_mm", "mve_mm", "cd_mm", "pcdr", "interpenetration_l", *SEGMENTATION)
 ALIGNED_METRICS = (*GEOMETRY, "mpjpe_mm")
+# "aligned": each person moved so its centroid meets the truth's (position error removed);
+# "depth_aligned": each person scaled about the camera centre so its centroid is as far as the
+# truth's (only monocular scale removed: the image is unchanged).
+ALIGNMENTS = ("aligned", "depth_aligned")
+
+
+def _depth_aligned_joints(jp: np.ndarray, jg: np.ndarray) -> np.ndarray:
+    """Camera-frame joints [F, J, 3] scaled per frame about the camera centre so that their
+    centroid is as far from the camera as the truth's (see :func:`geometry.align_depth`)."""
+    dp = np.linalg.norm(jp.mean(-2, keepdims=True), axis=-1, keepdims=True)
+    dg = np.linalg.norm(jg.mean(-2, keepdims=True), axis=-1, keepdims=True)
+    return jp * np.where(dp > 0, dg / np.where(dp > 0, dp, 1.0), 1.0)
 
 
 # ----------------------------------------------------------------------------- frames, people
@@ -194,18 +206,23 @@ def _evaluate(recon_dir: Path, gt_dir: Path, max_frames: int) -> dict:
     notes: dict[str, str] = {}
     people = [{"id": gt.person_ids[g], "matched_id": None if p is None else pred.person_ids[p],
                "notes": {}} for g, p in enumerate(match)]
-    pooled: dict[str, list] = {k: [] for k in (*PERSON_METRICS, *(f"aligned.{m}" for m in ALIGNED_METRICS))}
+    pooled: dict[str, list] = {
+        k: [] for k in (*PERSON_METRICS, *(f"{b}.{m}" for b in ALIGNMENTS for m in ALIGNED_METRICS))
+    }
 
-    # Geometry (primary: camera space; aligned: per-person centroid).
+    # Geometry (primary: camera space; aligned: per-person centroid; depth_aligned: per-person
+    # scale about the camera centre, the monocular ambiguity).
     for g, p in enumerate(match):
-        prim, al, note = _geometry_person(pred, gt, g, p, frames, cams)
+        prim, al, dal, note = _geometry_person(pred, gt, g, p, frames, cams)
         person = people[g]
-        person["aligned"] = {}
+        person["aligned"], person["depth_aligned"] = {}, {}
         for k in GEOMETRY:
             person[k] = _mean(prim[k])
             person["aligned"][k] = _mean(al[k])
+            person["depth_aligned"][k] = _mean(dal[k])
             pooled[k] += prim[k]
             pooled[f"aligned.{k}"] += al[k]
+            pooled[f"depth_aligned.{k}"] += dal[k]
             if person[k] is None:
                 person["notes"][k] = note or "not computable"
 
@@ -216,7 +233,7 @@ def _evaluate(recon_dir: Path, gt_dir: Path, max_frames: int) -> dict:
     for g, p in enumerate(match):
         person = people[g]
         if kind is None or p is None:
-            person["mpjpe_mm"] = person["aligned"]["mpjpe_mm"] = None
+            person["mpjpe_mm"] = person["aligned"]["mpjpe_mm"] = person["depth_aligned"]["mpjpe_mm"] = None
             person["notes"]["mpjpe_mm"] = reason or "person not reconstructed (no match)"
             continue
         jp = _to_camera(_joints(pred, kind, p, frames), cams, frames)
@@ -226,10 +243,12 @@ def _evaluate(recon_dir: Path, gt_dir: Path, max_frames: int) -> dict:
         person["aligned"]["mpjpe_mm"] = mpjpe_mm(jp, jg, align=align)
         pooled["mpjpe_mm"].append(person["mpjpe_mm"])
         pooled["aligned.mpjpe_mm"].append(person["aligned"]["mpjpe_mm"])
+        person["depth_aligned"]["mpjpe_mm"] = mpjpe_mm(_depth_aligned_joints(jp, jg), jg)
+        pooled["depth_aligned.mpjpe_mm"].append(person["depth_aligned"]["mpjpe_mm"])
         depth_pred[:, g] = _pelvis_depths(pred, kind, p, frames, cams)
         depth_gt[:, g] = _pelvis_depths(gt, kind, g, frames, cams)
     if kind is None:
-        notes["mpjpe_mm"] = notes["aligned.mpjpe_mm"] = notes["pcdr"] = reason
+        notes["mpjpe_mm"] = notes["aligned.mpjpe_mm"] = notes["depth_aligned.mpjpe_mm"] = notes["pcdr"] = reason
 
     scene_pcdr = _pcdr(people, depth_pred, depth_gt, notes, kind)
     scene_mve, scene_cd, scene_cd_gt = _bodies(pred, gt, match, frames, cams, people, notes)
@@ -257,16 +276,18 @@ def _evaluate(recon_dir: Path, gt_dir: Path, max_frames: int) -> dict:
     if result["interpenetration_l"] is None:
         notes["interpenetration_l"] = "fewer than two people with posed meshes in the evaluated frames"
     result.update(_novel_view(pred, gt, frames, notes))
-    result["aligned"] = {k: _mean(pooled[f"aligned.{k}"]) for k in ALIGNED_METRICS}
+    for b in ALIGNMENTS:
+        result[b] = {k: _mean(pooled[f"{b}.{k}"]) for k in ALIGNED_METRICS}
 
     # Every null scene metric gets a reason (the first per-person one when there is one).
     for k in SCENE_METRICS:
         if result[k] is None and k not in notes:
             reasons = [pp["notes"].get(k) for pp in people if pp["notes"].get(k)]
             notes[k] = reasons[0] if reasons else "not computable"
-    for k in ALIGNED_METRICS:
-        if result["aligned"][k] is None and f"aligned.{k}" not in notes:
-            notes[f"aligned.{k}"] = notes.get(k, "not computable")
+    for b in ALIGNMENTS:
+        for k in ALIGNED_METRICS:
+            if result[b][k] is None and f"{b}.{k}" not in notes:
+                notes[f"{b}.{k}"] = notes.get(k, "not computable")
     if result["cd_gt_mm"] is None:
         notes["cd_gt_mm"] = notes["cd_mm"]
     for k, v in list(notes.items()):
@@ -296,7 +317,8 @@ def _evaluate(recon_dir: Path, gt_dir: Path, max_frames: int) -> dict:
 def _ordered(person: dict) -> dict:
     out = {"id": person["id"], "matched_id": person["matched_id"]}
     out |= {k: person.get(k) for k in PERSON_METRICS}
-    out["aligned"] = {k: person["aligned"].get(k) for k in ALIGNED_METRICS}
+    for b in ALIGNMENTS:
+        out[b] = {k: person[b].get(k) for k in ALIGNED_METRICS}
     out["notes"] = person["notes"]
     return out
 

@@ -12,6 +12,7 @@ import trimesh
 
 from multiply.evaluation.geometry import (
     align_centroid,
+    align_depth,
     chamfer_cm,
     normal_consistency,
     point_to_surface_distance,
@@ -57,19 +58,21 @@ def _geometry(pred: trimesh.Trimesh, gt: trimesh.Trimesh, gt_fine: trimesh.Trime
 
 
 def _geometry_person(pred: SceneRecord, gt: SceneRecord, g: int, p: int | None, frames, cams):
-    """Per-frame primary and centroid-aligned geometry of gt person ``g``; (lists, note)."""
+    """Per-frame primary, centroid-aligned and depth-aligned geometry of gt person ``g``;
+    (three dicts of lists, note)."""
     primary: dict[str, list] = {k: [] for k in GEOMETRY}
     aligned: dict[str, list] = {k: [] for k in GEOMETRY}
+    depth: dict[str, list] = {k: [] for k in GEOMETRY}
     gmesh = gt.meshes[g]
     if p is None:
-        return primary, aligned, "person not reconstructed (no match)"
+        return primary, aligned, depth, "person not reconstructed (no match)"
     pmesh = pred.meshes[p]
     if gmesh is None or gmesh.empty:
-        return primary, aligned, "no ground-truth mesh for this person"
+        return primary, aligned, depth, "no ground-truth mesh for this person"
     if pmesh is None:
-        return primary, aligned, "no people/<id>/posed.npz for this person"
+        return primary, aligned, depth, "no people/<id>/posed.npz for this person"
     if pmesh.empty:
-        return primary, aligned, "the reconstructed mesh is empty"
+        return primary, aligned, depth, "the reconstructed mesh is empty"
     missing = 0
     for f in frames:
         if not pmesh.has(f):
@@ -84,5 +87,7 @@ def _geometry_person(pred: SceneRecord, gt: SceneRecord, g: int, p: int | None, 
             primary[k].append(val)
         for k, val in _geometry(align_centroid(pm, gm), gm, fine).items():
             aligned[k].append(val)
+        for k, val in _geometry(align_depth(pm, gm), gm, fine).items():
+            depth[k].append(val)
     note = f"posed mesh missing in {missing} evaluated frames" if missing == len(frames) else None
-    return primary, aligned, note
+    return primary, aligned, depth, note

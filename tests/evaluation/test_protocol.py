@@ -187,7 +187,7 @@ def _strict_json(result: dict) -> None:
 def _check_contract(result: dict) -> None:
     for key in ("v_iou", "chamfer_cm", "p2s_cm", "nc", "psnr", "ssim", "lpips", "mpjpe_mm",
                 "mve_mm", "cd_mm", "pcdr", "seg_iou", "seg_precision", "seg_recall", "seg_f1",
-                "per_person", "frames_evaluated", "aligned", "notes"):
+                "per_person", "frames_evaluated", "aligned", "depth_aligned", "notes"):
         assert key in result, key
     for key in protocol.SCENE_METRICS:
         if result[key] is None:
@@ -267,6 +267,26 @@ def test_translation_is_removed_by_centroid_alignment(scene: Path, tmp_path: Pat
     assert r["aligned"]["v_iou"] > 0.97
     assert r["mpjpe_mm"] == pytest.approx(20.0, abs=1e-3)
     assert r["aligned"]["mpjpe_mm"] == pytest.approx(0.0, abs=1e-3)
+
+
+def test_monocular_scale_is_removed_by_depth_alignment(scene: Path, tmp_path: Path) -> None:
+    """A person scaled about the camera centre has the same image (masks, keypoints), only a
+    different stature and distance: depth alignment undoes exactly that, centroid alignment only
+    the position, camera space neither."""
+    centre, s = np.array([0.0, -4.0, 0.2]), 1.03  # the scene's camera (see make_scene)
+    out = as_reconstruction(scene / "gt", tmp_path / "out", vertices=lambda p, v, f: centre + s * (v - centre))
+    poses = dict(np.load(out / "poses.npz"))
+    for key in ("joints", "keypoints"):
+        poses[key] = centre + s * (poses[key] - centre)
+    np.savez_compressed(out / "poses.npz", **poses)
+    r = evaluate(out, scene / "gt", max_frames=1)
+    assert r["v_iou"] < 0.6
+    assert r["depth_aligned"]["v_iou"] > 0.97 and r["depth_aligned"]["chamfer_cm"] < 0.1
+    assert r["v_iou"] < r["aligned"]["v_iou"] < r["depth_aligned"]["v_iou"]
+    assert r["mpjpe_mm"] > 100.0  # 3 % of about 4 m
+    assert r["depth_aligned"]["mpjpe_mm"] < 2.0
+    assert set(r["per_person"][0]["depth_aligned"]) == set(protocol.ALIGNED_METRICS)
+    _check_contract(r)
 
 
 def test_naked_body_scores_against_clothed_gt(scene: Path, tmp_path: Path, body) -> None:
