@@ -34,6 +34,7 @@ from pose_error_sources import (  # the sibling script (run from the repository 
 from scipy.optimize import linear_sum_assignment
 
 from multiply.body import load_body_model
+from multiply.evaluation.baseline import write_bodies
 from multiply.perception import camera_for, perceive
 from multiply.perception.fitting import FitConfig, fit_bodies_detailed
 from multiply.perception.keypoints import COCO_FROM_BLAZEPOSE
@@ -51,6 +52,9 @@ def main() -> None:
     ap.add_argument("--truth-keypoints", action="store_true",
                     help="fit the ground truth's exact COCO keypoints and 3D landmarks instead of perception's "
                          "(what the fit reaches when the detections are perfect: monocular scale only)")
+    ap.add_argument("--write", type=Path, default=None,
+                    help="also write each variant's fitted bodies under this directory as a reconstruction "
+                         "(camera frame) for `multiply evaluate`, e.g. its depth_aligned V-IoU")
     args = ap.parse_args()
     body = load_body_model("anny")
     gt = np.load(args.scene / "gt" / "body_params.npz")
@@ -82,6 +86,15 @@ def main() -> None:
         tall = [round(float(stature(body, fit.init.shape)[a] / truth_stature[b]), 3) for a, b in pair]
         print(f"{line} reprojection {np.nanmean(fit.reprojection_px):.2f} px floor {floor:.1f} deg"
               f" pelvis depth error {depth} mm stature / truth {tall}", flush=True)
+        if args.write is not None:
+            out = args.write / (text.replace("=", "").replace(",", "_") or "default")
+            out.mkdir(parents=True, exist_ok=True)
+            F = truth.shape[0]
+            cams = {"width": int(frames.shape[2]), "height": int(frames.shape[1]), "frame_ids": list(range(F)),
+                    "frames": [{"K": camera.K.tolist(), "R": np.eye(3).tolist(), "t": [0.0, 0.0, 0.0]}] * F}
+            (out / "fit_cameras.json").write_text(json.dumps(cams))
+            write_bodies(args.scene / "gt", out, fit.init, {"options": {"init_from": None}}, cameras=out / "fit_cameras.json")
+            print(f"  wrote {out} (score it with: multiply evaluate {out} {args.scene / 'gt'} --json)", flush=True)
 
 
 def truth_perception(scene: Path, R: np.ndarray, t: np.ndarray) -> SimpleNamespace:
