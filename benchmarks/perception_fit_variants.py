@@ -90,8 +90,7 @@ def main() -> None:
             out = args.write / (text.replace("=", "").replace(",", "_") or "default")
             out.mkdir(parents=True, exist_ok=True)
             F = truth.shape[0]
-            cams = {"width": int(frames.shape[2]), "height": int(frames.shape[1]), "frame_ids": list(range(F)),
-                    "frames": [{"K": camera.K.tolist(), "R": np.eye(3).tolist(), "t": [0.0, 0.0, 0.0]}] * F}
+            cams = {"width": camera.width, "height": camera.height, "frame_ids": list(range(F)), "frames": [camera.to_dict()] * F}
             (out / "fit_cameras.json").write_text(json.dumps(cams))
             write_bodies(args.scene / "gt", out, fit.init, {"options": {"init_from": None}}, cameras=out / "fit_cameras.json")
             print(f"  wrote {out} (score it with: multiply evaluate {out} {args.scene / 'gt'} --json)", flush=True)

@@ -17,19 +17,13 @@ removes the placement and leaves the size change.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 import trimesh
 
 from multiply.evaluation.geometry import align_centroid, v_iou
-
-
-def camera_centres(gt: Path) -> np.ndarray:
-    """[F, 3] camera centres in the ground truth's world (``x_c = R x + t`` -> ``c = -R^T t``)."""
-    frames = json.loads((gt / "cameras.json").read_text())["frames"]
-    return np.stack([-np.asarray(f["R"]).T @ np.asarray(f["t"]) for f in frames])
+from multiply.evaluation.loaders import load_cameras
 
 
 def main() -> None:
@@ -40,7 +34,7 @@ def main() -> None:
     ap.add_argument("--aligned", action="store_true", help="also the centroid-aligned V-IoU")
     args = ap.parse_args()
     gt = args.scene / "gt"
-    centres = camera_centres(gt)
+    centres = np.stack([cam.center.double().numpy() for cam in load_cameras(gt / "cameras.json")])  # [F, 3] world
     people = sorted((gt / "meshes").glob("person_*.npz"))
     errors = [float(e) for e in args.errors.split(",")]
     print(f"{args.scene.name}: {len(people)} people, frames every {args.every}; "
