@@ -17,6 +17,15 @@ The plate is only used where it can be trusted: cameras that move between frames
 (:func:`cameras_static`), a pixel needs ``min_frames`` uncovered frames, and a frame whose
 uncovered pixels differ from the plate by more than ``max_residual`` (median; a moving
 handheld camera, a lighting change) gets no plate cue.
+
+Two things differ from the plate without being a person, and the cue (:meth:`BackgroundPlate.cue`)
+discounts both. A pixel that varies by itself while uncovered (leaves moving in the wind,
+flicker) has its difference reduced by ``spread_k`` times its own median deviation over the
+uncovered frames. A pixel that looks like the plate in shadow (darker by a factor within
+``shadow_ratio``, same chromaticity within ``shadow_chroma``: the brightness / chromaticity
+distortion test of Horprasert et al., 1999) carries no cue at all: people's cast shadows move
+with them, and as definite foreground they had become part of the person (on the real
+courtyard clip the man's mask took his shadow and the tree behind him).
 """
 
 from __future__ import annotations
@@ -39,6 +48,10 @@ class PlateConfig:
     exclude_px: int = 4  # people's masks are grown by this before a pixel counts as uncovered
     min_frames: int = 3  # uncovered frames a pixel needs to have a plate value
     max_residual: float = 8.0  # frames whose uncovered pixels differ more (median) get no cue
+    spread_k: float = 2.0  # the cue is the difference minus this times the pixel's own spread (0: off)
+    shadow: bool = True  # pixels that look like the plate in shadow carry no cue
+    shadow_ratio: tuple[float, float] = (0.25, 0.92)  # a shadow's brightness relative to the plate
+    shadow_chroma: float = 0.12  # largest chromaticity distortion of a shadow (relative to its brightness)
 
 
 @dataclass
@@ -48,6 +61,7 @@ class BackgroundPlate:
     image: np.ndarray  # [H, W, 3] float32, 0-255 (0 where unknown)
     known: np.ndarray  # [H, W] bool
     config: PlateConfig
+    spread: np.ndarray | None = None  # [H, W] float32: median max-channel deviation while uncovered
 
     @classmethod
     def estimate(cls, images: np.ndarray, people: np.ndarray, config: PlateConfig | None = None) -> BackgroundPlate:
@@ -60,7 +74,11 @@ class BackgroundPlate:
             warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: unknown pixels
             plate = np.nanmedian(stack, axis=0)
         plate = np.where(known[..., None], np.nan_to_num(plate), 0.0).astype(np.float32)
-        return cls(plate, known, cfg)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            spread = np.nanmedian(np.abs(stack - plate).max(-1), axis=0)
+        spread = np.where(known, np.nan_to_num(spread), 0.0).astype(np.float32)
+        return cls(plate, known, cfg, spread)
 
     def difference(self, image: np.ndarray) -> np.ndarray:
         """[H, W] float32: max-over-channels |image - plate|, NaN where the plate is unknown."""
@@ -76,10 +94,29 @@ class BackgroundPlate:
         diff = self.difference(image) if diff is None else diff
         return float(np.median(diff[free]))
 
+    def shadowed(self, image: np.ndarray) -> np.ndarray:
+        """[H, W] bool: known pixels whose colour is the plate's, darkened as by a shadow."""
+        cfg = self.config
+        img, plate = image.astype(np.float32), self.image
+        norm2 = (plate * plate).sum(-1)
+        ratio = (img * plate).sum(-1) / np.maximum(norm2, 1e-6)  # brightness distortion
+        chroma = np.linalg.norm(img - ratio[..., None] * plate, axis=-1) / np.maximum(ratio * np.sqrt(norm2), 1e-6)
+        lo, hi = cfg.shadow_ratio
+        return self.known & (norm2 > 1.0) & (ratio > lo) & (ratio < hi) & (chroma < cfg.shadow_chroma)
+
     def cue(self, image: np.ndarray, people: np.ndarray) -> np.ndarray | None:
-        """The difference map for a segmenter prompt, or None when this frame disagrees with the plate."""
+        """The segmenter's plate prompt for this frame (:attr:`Prompts.plate_diff`): the
+        difference less the pixel's own spread, NaN where the plate is unknown or the pixel looks
+        like a shadow; None when this frame disagrees with the plate as a whole."""
+        cfg = self.config
         diff = self.difference(image)
-        return None if self.residual(image, people, diff) > self.config.max_residual else diff
+        if self.residual(image, people, diff) > cfg.max_residual:
+            return None
+        if cfg.spread_k > 0 and self.spread is not None:
+            diff = np.maximum(diff - cfg.spread_k * self.spread, 0.0)
+        if cfg.shadow:
+            diff = np.where(self.shadowed(image), np.nan, diff)
+        return diff.astype(np.float32)
 
 
 def _uncovered(people: np.ndarray, grow_px: int) -> np.ndarray:

@@ -13,6 +13,7 @@ import torch
 from multiply.segmentation import PromptedSegmenter, Prompts
 from multiply.segmentation.base import mask_iou
 from multiply.segmentation.plate import BackgroundPlate, PlateConfig, cameras_static
+from multiply.segmentation.prompted import PromptedConfig
 
 H, W, F, R = 96, 160, 8, 18
 
@@ -105,3 +106,54 @@ def test_plate_cue_lifts_a_person_coloured_like_the_backdrop():
     ex[:, : int(masks[f].nonzero()[1].mean())] = True
     out = PromptedSegmenter().segment(frames[f], Prompts(**prompts, plate_diff=cue, exclude=ex)).mask
     assert not (out & ex).any()
+
+
+def shadowed_clip(seed: int = 0):
+    """:func:`clip` with a cast shadow: the backdrop darkened to 55 % in a band below-right of
+    the disc, moving with it (what a person's shadow does)."""
+    frames, masks, back = clip(seed)
+    ys, xs = np.mgrid[0:H, 0:W] + 0.5
+    shadows = []
+    for f in range(F):
+        cx = 25 + f * (W - 50) / (F - 1)
+        band = (np.abs(xs - cx - 14) < 12) & (ys > H / 2 + 6) & (ys < H / 2 + 30) & ~masks[f]
+        frames[f][band] = (back[band] * 0.55).astype(np.uint8)
+        shadows.append(band)
+    return frames, masks, np.stack(shadows)
+
+
+def test_a_cast_shadow_carries_no_foreground_cue():
+    frames, masks, shadows = shadowed_clip()
+    people = np.stack([prompt_mask(m) for m in masks])
+    f = 4
+    ring = cv2.dilate(people[f].astype(np.uint8), np.ones((25, 25), np.uint8)).astype(bool)
+    assert (shadows[f] & ring).sum() > 100  # the shadow lies where the segmenter may grow
+    outputs = {}
+    for on in (False, True):
+        plate = BackgroundPlate.estimate(frames, people, PlateConfig(exclude_px=2, shadow=on))
+        cue = plate.cue(frames[f], people[f])
+        if on:
+            assert np.isnan(cue[shadows[f] & plate.known]).mean() > 0.95  # the shadow: no cue
+            assert np.isnan(cue[masks[f] & plate.known]).mean() < 0.05  # the person keeps it
+        outputs[on] = PromptedSegmenter().segment(frames[f], Prompts(mask=people[f], plate_diff=cue)).mask
+    taken = {on: (out & shadows[f]).sum() / shadows[f].sum() for on, out in outputs.items()}
+    assert taken[False] > 0.3 and taken[True] < 0.05, taken  # without the test the shadow joins the person
+    assert mask_iou(outputs[True], masks[f]) > 0.9
+
+
+def test_pixels_that_vary_by_themselves_carry_a_weaker_cue():
+    frames, masks, _ = clip()
+    rng = np.random.default_rng(5)
+    patch = np.zeros((H, W), bool)
+    patch[5:25, 60:100] = True  # flickering backdrop (leaves in the wind), never covered by the disc
+    frames = frames.copy()
+    for f in range(F):
+        frames[f][patch] = np.clip(frames[f][patch].astype(int) + rng.integers(-70, 71, (patch.sum(), 1)), 0, 255)
+    people = np.stack([prompt_mask(m) for m in masks])
+    f = 4
+    raw = BackgroundPlate.estimate(frames, people, PlateConfig(exclude_px=2, spread_k=0.0, shadow=False)).cue(frames[f], people[f])
+    cue = BackgroundPlate.estimate(frames, people, PlateConfig(exclude_px=2, shadow=False)).cue(frames[f], people[f])
+    fg = PromptedConfig().plate_fg
+    before, after = (raw[patch] > fg).mean(), (cue[patch] > fg).mean()
+    assert before > 0.2 and after < before / 5, (before, after)  # flicker alone passes the threshold; less its spread, rarely
+    assert np.nanmedian(cue[masks[f]]) > fg  # the person still does
