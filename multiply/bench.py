@@ -161,7 +161,7 @@ def _fmt(value) -> str:
     return str(value)
 
 
-ALIGNED = ("v_iou", "mpjpe_mm")  # centroid-aligned (docs/evaluation.md): the raw-video rows' depth error apart
+ALIGNED = ("v_iou", "mpjpe_mm")  # centroid- and depth-aligned (docs/evaluation.md): the raw-video rows' depth error apart
 SEED_METRICS = ("v_iou", "chamfer_cm", "p2s_cm", "nc", "psnr", "mpjpe_mm", "interpenetration_l", "seg_iou", "mesh_seg_iou")
 LOWER_IS_BETTER = {"chamfer_cm", "p2s_cm", "mpjpe_mm", "interpenetration_l"}
 
@@ -233,14 +233,17 @@ def render_table(rows: list[dict]) -> str:
         "(the raw-video rows: from the video alone, `--people` and the true `--focal`);",
         "metrics from `multiply evaluate` (camera space, see docs/evaluation.md). The table holds run seed 0;",
         "the ablation's other run seeds are summarised after the stage times. The `aligned` columns move each",
-        "reconstructed person, per frame, so that its centroid meets the truth's (what is left without the position error).", "",
+        "reconstructed person, per frame, so that its centroid meets the truth's (what is left without the position error);",
+        "the `depth-aligned` columns scale each person about the camera centre to the truth's distance (what is left",
+        "without the monocular scale ambiguity, which one view cannot resolve; — where a row predates it).", "",
         "| scene | method | " + " | ".join(METRICS) + " | " + " | ".join(f"{k} aligned" for k in ALIGNED)
-        + " | wall s | peak RSS MB |",
-        "|---" * (len(METRICS) + len(ALIGNED) + 4) + "|",
+        + " | " + " | ".join(f"{k} depth-aligned" for k in ALIGNED) + " | wall s | peak RSS MB |",
+        "|---" * (len(METRICS) + 2 * len(ALIGNED) + 4) + "|",
     ]
     all_rows, rows = rows, [r for r in rows if r.get("run_seed", 0) == 0]
     for r in rows:
-        cells = [_fmt(r["metrics"].get(k)) for k in METRICS] + [_fmt((r.get("aligned") or {}).get(k)) for k in ALIGNED]
+        cells = ([_fmt(r["metrics"].get(k)) for k in METRICS] + [_fmt((r.get("aligned") or {}).get(k)) for k in ALIGNED]
+                 + [_fmt((r.get("depth_aligned") or {}).get(k)) for k in ALIGNED])
         method = f"{r['method']} ({r['note']})" if r.get("note") else r["method"]
         lines.append(f"| {r['scene']} | {method} | " + " | ".join(cells) + f" | {_fmt(r.get('wall_s'))} | {_fmt(r.get('peak_rss_mb'))} |")
     lines += ["", "## Time per stage (seconds)", "", "| scene | method | stages |", "|---|---|---|"]

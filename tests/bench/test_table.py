@@ -10,6 +10,8 @@ def _row(method: str, v_iou: float, note: str | None = None) -> dict:
            "peak_rss_mb": 900.0, "timings_s": {"optimise": 10.0}, "stage_seconds": {"joint": 9.0}}
     row["metrics"]["v_iou"] = v_iou
     row["aligned"] = {"v_iou": v_iou + 0.1, "mpjpe_mm": 42.0}
+    if method != "initial bodies":  # rows written before the depth-aligned block have none
+        row["depth_aligned"] = {"v_iou": v_iou + 0.2, "mpjpe_mm": 31.0}
     if note:
         row["note"] = note
     return row
@@ -23,8 +25,10 @@ def test_table_has_every_row_metric_and_note():
     assert any(line.startswith("| 2p_hug | initial bodies | 0.432 |") for line in lines)
     assert any(line.startswith("| 2p_hug | (a) engine (older engine) | 0.725 |") for line in lines)
     assert "optimise 10, joint 9" in table
-    assert "v_iou aligned | mpjpe_mm aligned | wall s" in header
-    assert any(line.endswith("| 0.532 | 42.0 | 12.5 | 900.0 |") for line in lines)  # aligned cells, then time
+    assert "v_iou aligned | mpjpe_mm aligned | v_iou depth-aligned | mpjpe_mm depth-aligned | wall s" in header
+    # aligned cells, depth-aligned cells (— for a row without them), then time
+    assert any(line.endswith("| 0.532 | 42.0 | — | — | 12.5 | 900.0 |") for line in lines)
+    assert any(line.endswith("| 0.825 | 42.0 | 0.925 | 31.0 | 12.5 | 900.0 |") for line in lines)
 
 
 def test_seed_tables_give_mean_sd_and_paired_changes():
