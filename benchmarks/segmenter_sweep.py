@@ -2,7 +2,7 @@
 
 Prompts each frame of a synthetic scene the way progressive prompting does
 (:func:`multiply.training.prompting.prompts_for_frame`): the mesh masks of a finished run
-(its ``masks/*.png``) as mask prompts, keypoints as positive / negative points, the other
+(its ``mesh_masks/*.png``, or ``masks/*.png`` for a run that did not segment) as mask prompts, keypoints as positive / negative points, the other
 people's masks as ``exclude``. Keypoints are the run's own bodies' (``poses.npz``) projected
 into its cameras, as in training, or with ``--gt-keypoints`` the ground truth's 2D keypoints.
 No BlazePose prior and no depth ordering (the run's meshes are already occlusion-resolved).
@@ -13,7 +13,8 @@ and of the segmenter with the default and each ``--variant`` of :class:`Prompted
         --recon RUN_DIR [--variant erode=0] [--variant erode=0,core=0.03] [--every 2] [--plate]
 
 ``--plate`` repeats every setting with the static camera's background-plate cue
-(:mod:`multiply.segmentation.plate`), the plate estimated from the run's mesh masks.
+(:mod:`multiply.segmentation.plate`), the plate estimated from the run's mesh masks, once as the
+pipeline uses it and once without its shadow test and spread allowance ("raw plate").
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from PIL import Image
 
 from multiply.evaluation.loaders import load_cameras
 from multiply.segmentation import make_segmenter, segment_people
-from multiply.segmentation.plate import BackgroundPlate
+from multiply.segmentation.plate import BackgroundPlate, PlateConfig
 from multiply.segmentation.prompted import PromptedConfig
 from multiply.training.prompting import iou, prompts_for_frame
 
@@ -62,14 +63,20 @@ def main() -> None:
     rows.update({v: parse_variant(v) for v in args.variant})
     images = np.stack([np.array(Image.open(args.scene / "gt" / "images" / f"{f:04d}.png").convert("RGB")) for f in frame_ids])
     gts = np.stack([np.array(Image.open(args.scene / "gt" / "masks" / f"{f:04d}.png")) for f in frame_ids])
-    ids = np.stack([np.array(Image.open(args.recon / "masks" / f"{f:04d}.png")) for f in frame_ids])
-    plate = None
+    # A run that segments writes the segmenter's final masks to masks/ and its meshes to mesh_masks/.
+    mesh_dir = args.recon / "mesh_masks" if (args.recon / "mesh_masks").is_dir() else args.recon / "masks"
+    ids = np.stack([np.array(Image.open(mesh_dir / f"{f:04d}.png")) for f in frame_ids])
+    plates = {}
     if args.plate:
-        plate = BackgroundPlate.estimate(images, ids > 0)
-        rows.update({f"{name} + plate": v for name, v in list(rows.items()) if v is not None})
+        # The plate as the pipeline uses it, and without its shadow test and spread allowance.
+        plates = {" + plate": BackgroundPlate.estimate(images, ids > 0),
+                  " + raw plate": BackgroundPlate.estimate(images, ids > 0, PlateConfig(shadow=False, spread_k=0.0))}
+        base = [(name, v) for name, v in rows.items() if v is not None]
+        rows.update({f"{name}{suffix}": v for suffix in plates for name, v in base})
     for name, overrides in rows.items():
         segmenter = None if overrides is None else make_segmenter("prompted", **overrides)
-        use_plate = name.endswith(" + plate")
+        plate = next((pl for suffix, pl in plates.items() if name.endswith(suffix)), None)
+        use_plate = plate is not None
         scores, t0 = [], time.perf_counter()
         for i in range(0, len(frame_ids), args.every):
             f, image, gt = frame_ids[i], images[i], gts[i]
@@ -85,7 +92,7 @@ def main() -> None:
                 cue = plate.cue(image, mesh.any(0)) if use_plate else None
                 masks, _ = segment_people(segmenter, image, prompts_for_frame(mesh, kp, None, 2, cue), key=f)
             scores += [iou(masks[p], gt == p + 1) for p in range(P)]
-        print(f"{name:<24} IoU vs gt {np.mean(scores):.3f}   ({time.perf_counter() - t0:.0f} s, {len(scores)} person-frames)")
+        print(f"{name:<30} IoU vs gt {np.mean(scores):.3f}   ({time.perf_counter() - t0:.0f} s, {len(scores)} person-frames)")
 
 
 if __name__ == "__main__":
