@@ -59,7 +59,8 @@ class Prompts:
     """``[H, W]`` float in ``[0, 1]``: a learned person-mask prior (e.g. BlazePose's mask)."""
     plate_diff: np.ndarray | None = None
     """``[H, W]`` float: colour distance (0-255) of the image from a static camera's background
-    plate (:class:`multiply.segmentation.plate.BackgroundPlate`), NaN where it is unknown."""
+    plate (:meth:`multiply.segmentation.plate.BackgroundPlate.cue`: less the pixel's own spread),
+    NaN where it says nothing (plate unknown, or the pixel looks like a cast shadow)."""
 
     def __post_init__(self) -> None:
         self.positive = _points(self.positive)
