@@ -50,6 +50,8 @@ def main() -> None:
     ap.add_argument("--variant", action="append", default=[])
     ap.add_argument("--gt-keypoints", action="store_true", help="point prompts from the gt 2D keypoints")
     ap.add_argument("--every", type=int, default=2, help="use every n-th optimised frame")
+    ap.add_argument("--video", action="store_true",
+                    help="segment the decoded video.mp4 frames (what a run sees) instead of gt/images/*.png")
     ap.add_argument("--plate", action="store_true",
                     help="also run every setting with the background-plate cue (plate from the run's mesh masks)")
     args = ap.parse_args()
@@ -61,7 +63,13 @@ def main() -> None:
     P = poses["shape"].shape[0]
     rows: dict[str, dict | None] = {"mesh prompt itself": None, "default": {}}
     rows.update({v: parse_variant(v) for v in args.variant})
-    images = np.stack([np.array(Image.open(args.scene / "gt" / "images" / f"{f:04d}.png").convert("RGB")) for f in frame_ids])
+    if args.video:  # the frames the pipeline sees: the scene's MP4, decoded
+        from multiply.video.decode import decode
+
+        decoded = decode(args.scene / "video.mp4", max_frames=10**6, max_side=10**6)
+        images = np.stack([np.asarray(decoded.frames[f]) for f in frame_ids])
+    else:  # the renderer's lossless frames
+        images = np.stack([np.array(Image.open(args.scene / "gt" / "images" / f"{f:04d}.png").convert("RGB")) for f in frame_ids])
     gts = np.stack([np.array(Image.open(args.scene / "gt" / "masks" / f"{f:04d}.png")) for f in frame_ids])
     # A run that segments writes the segmenter's final masks to masks/ and its meshes to mesh_masks/.
     mesh_dir = args.recon / "mesh_masks" if (args.recon / "mesh_masks").is_dir() else args.recon / "masks"
