@@ -74,6 +74,10 @@ def main() -> None:
     # A run that segments writes the segmenter's final masks to masks/ and its meshes to mesh_masks/.
     mesh_dir = args.recon / "mesh_masks" if (args.recon / "mesh_masks").is_dir() else args.recon / "masks"
     ids = np.stack([np.array(Image.open(mesh_dir / f"{f:04d}.png")) for f in frame_ids])
+    if ids.shape[1:] != images.shape[1:3] or gts.shape[1:] != images.shape[1:3]:
+        raise SystemExit(f"the run's masks are {ids.shape[2]}x{ids.shape[1]} px, the scene's frames "
+                         f"{images.shape[2]}x{images.shape[1]} and its masks {gts.shape[2]}x{gts.shape[1]}: "
+                         "the sweep needs a run at the scene's own size")
     plates = {}
     if args.plate:
         # The plate as the pipeline uses it, and without its shadow test and spread allowance.
