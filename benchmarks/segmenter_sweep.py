@@ -88,7 +88,6 @@ def main() -> None:
     for name, overrides in rows.items():
         segmenter = None if overrides is None else make_segmenter("prompted", **overrides)
         plate = next((pl for suffix, pl in plates.items() if name.endswith(suffix)), None)
-        use_plate = plate is not None
         scores, t0 = [], time.perf_counter()
         for i in range(0, len(frame_ids), args.every):
             f, image, gt = frame_ids[i], images[i], gts[i]
@@ -101,7 +100,7 @@ def main() -> None:
                 else:
                     uv, _ = cams[i].project(torch.as_tensor(poses["keypoints"][i], dtype=torch.float32))
                     kp = uv.numpy()
-                cue = plate.cue(image, mesh.any(0)) if use_plate else None
+                cue = None if plate is None else plate.cue(image, mesh.any(0))
                 masks, _ = segment_people(segmenter, image, prompts_for_frame(mesh, kp, None, 2, cue), key=f)
             scores += [iou(masks[p], gt == p + 1) for p in range(P)]
         print(f"{name:<30} IoU vs gt {np.mean(scores):.3f}   ({time.perf_counter() - t0:.0f} s, {len(scores)} person-frames)")

@@ -61,7 +61,7 @@ class BackgroundPlate:
     image: np.ndarray  # [H, W, 3] float32, 0-255 (0 where unknown)
     known: np.ndarray  # [H, W] bool
     config: PlateConfig
-    spread: np.ndarray | None = None  # [H, W] float32: median max-channel deviation while uncovered
+    spread: np.ndarray  # [H, W] float32: median max-channel deviation from the plate while uncovered (0 where unknown)
 
     @classmethod
     def estimate(cls, images: np.ndarray, people: np.ndarray, config: PlateConfig | None = None) -> BackgroundPlate:
@@ -72,10 +72,7 @@ class BackgroundPlate:
         stack = np.where(free[..., None], images.astype(np.float32), np.nan)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: unknown pixels
-            plate = np.nanmedian(stack, axis=0)
-        plate = np.where(known[..., None], np.nan_to_num(plate), 0.0).astype(np.float32)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
+            plate = np.where(known[..., None], np.nan_to_num(np.nanmedian(stack, axis=0)), 0.0).astype(np.float32)
             spread = np.nanmedian(np.abs(stack - plate).max(-1), axis=0)
         spread = np.where(known, np.nan_to_num(spread), 0.0).astype(np.float32)
         return cls(plate, known, cfg, spread)
@@ -112,7 +109,7 @@ class BackgroundPlate:
         diff = self.difference(image)
         if self.residual(image, people, diff) > cfg.max_residual:
             return None
-        if cfg.spread_k > 0 and self.spread is not None:
+        if cfg.spread_k > 0:
             diff = np.maximum(diff - cfg.spread_k * self.spread, 0.0)
         if cfg.shadow:
             diff = np.where(self.shadowed(image), np.nan, diff)
