@@ -23,6 +23,8 @@ from scipy.spatial import cKDTree
 
 __all__ = [
     "align_centroid",
+    "align_depth",
+    "depth_scale",
     "chamfer_cm",
     "normal_consistency",
     "occupancy",
@@ -69,10 +71,16 @@ def align_depth(pred: trimesh.Trimesh, gt: trimesh.Trimesh) -> trimesh.Trimesh:
     removes only what monocular scale leaves undetermined, not an image-plane error.
     """
     out = pred.copy()
-    d_pred = float(np.linalg.norm(pred.centroid))
-    if d_pred > 0:
-        out.apply_scale(float(np.linalg.norm(gt.centroid)) / d_pred)
+    out.apply_scale(depth_scale(pred.centroid, gt.centroid))
     return out
+
+
+def depth_scale(pred_point: np.ndarray, gt_point: np.ndarray) -> float:
+    """The factor about the camera centre (the origin) that puts ``pred_point`` as far from the
+    camera as ``gt_point``: ``|gt| / |pred|``, and 1 when ``pred_point`` is the centre itself.
+    Shared by :func:`align_depth` (mesh centroids) and the protocol's depth-aligned joints."""
+    d_pred = float(np.linalg.norm(pred_point))
+    return float(np.linalg.norm(gt_point)) / d_pred if d_pred > 0 else 1.0
 
 
 def sample_surface(mesh: trimesh.Trimesh, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

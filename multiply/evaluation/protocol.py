@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from multiply.evaluation.geometry import depth_scale
 from multiply.evaluation.loaders import SceneRecord, load_cameras, load_record
 from multiply.evaluation.pose import mpjpe_mm
 from multiply.evaluation.protocol_bodies import (
@@ -44,7 +45,7 @@ from multiply.evaluation.protocol_common import (
     _mean,
     _transform,
 )
-from multiply.evaluation.protocol_geometry import _geometry_person
+from multiply.evaluation.protocol_geometry import PLACEMENTS, _geometry_person
 from multiply.evaluation.protocol_views import (
     _mesh_seg_iou,
     _novel_view,
@@ -76,18 +77,16 @@ PROTOCOL = {
 PERSON_METRICS = (*GEOMETRY, "mpjpe_mm", "mve_mm", "cd_mm", "pcdr", *SEGMENTATION)
 SCENE_METRICS = (*GEOMETRY, *IMAGE_METRICS, "mpjpe_mm", "mve_mm", "cd_mm", "pcdr", "interpenetration_l", *SEGMENTATION)
 ALIGNED_METRICS = (*GEOMETRY, "mpjpe_mm")
-# "aligned": each person moved so its centroid meets the truth's (position error removed);
-# "depth_aligned": each person scaled about the camera centre so its centroid is as far as the
-# truth's (only monocular scale removed: the image is unchanged).
-ALIGNMENTS = ("aligned", "depth_aligned")
+# The aligned placements (protocol_geometry.PLACEMENTS less "primary"), each reported as its own block.
+ALIGNMENTS = tuple(name for name in PLACEMENTS if name != "primary")
 
 
 def _depth_aligned_joints(jp: np.ndarray, jg: np.ndarray) -> np.ndarray:
     """Camera-frame joints [F, J, 3] scaled per frame about the camera centre so that their
-    centroid is as far from the camera as the truth's (see :func:`geometry.align_depth`)."""
-    dp = np.linalg.norm(jp.mean(-2, keepdims=True), axis=-1, keepdims=True)
-    dg = np.linalg.norm(jg.mean(-2, keepdims=True), axis=-1, keepdims=True)
-    return jp * np.where(dp > 0, dg / np.where(dp > 0, dp, 1.0), 1.0)
+    centroid is as far from the camera as the truth's (:func:`geometry.depth_scale`, as
+    :func:`geometry.align_depth` does for meshes)."""
+    scales = [depth_scale(p.mean(0), g.mean(0)) for p, g in zip(jp, jg, strict=True)]
+    return jp * np.asarray(scales, dtype=jp.dtype)[:, None, None]
 
 
 # ----------------------------------------------------------------------------- frames, people
@@ -213,16 +212,14 @@ def _evaluate(recon_dir: Path, gt_dir: Path, max_frames: int) -> dict:
     # Geometry (primary: camera space; aligned: per-person centroid; depth_aligned: per-person
     # scale about the camera centre, the monocular ambiguity).
     for g, p in enumerate(match):
-        prim, al, dal, note = _geometry_person(pred, gt, g, p, frames, cams)
+        scores, note = _geometry_person(pred, gt, g, p, frames, cams)
         person = people[g]
-        person["aligned"], person["depth_aligned"] = {}, {}
+        for placement, values in scores.items():
+            target = person if placement == "primary" else person.setdefault(placement, {})
+            for k in GEOMETRY:
+                target[k] = _mean(values[k])
+                pooled[k if placement == "primary" else f"{placement}.{k}"] += values[k]
         for k in GEOMETRY:
-            person[k] = _mean(prim[k])
-            person["aligned"][k] = _mean(al[k])
-            person["depth_aligned"][k] = _mean(dal[k])
-            pooled[k] += prim[k]
-            pooled[f"aligned.{k}"] += al[k]
-            pooled[f"depth_aligned.{k}"] += dal[k]
             if person[k] is None:
                 person["notes"][k] = note or "not computable"
 

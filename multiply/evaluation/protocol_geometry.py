@@ -1,11 +1,13 @@
 """Per-person geometry of the evaluation protocol: V-IoU, Chamfer, P2S and normal consistency.
 
 Both meshes of a person are moved into each evaluated frame's gt camera and scored there
-(primary) and after centroid alignment. Split out of :mod:`multiply.evaluation.protocol`, which
+(primary), after centroid alignment and after depth alignment (:data:`PLACEMENTS`). Split out of :mod:`multiply.evaluation.protocol`, which
 calls :func:`_geometry_person` per matched person and pools the values.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 import trimesh
@@ -57,22 +59,33 @@ def _geometry(pred: trimesh.Trimesh, gt: trimesh.Trimesh, gt_fine: trimesh.Trime
     }
 
 
-def _geometry_person(pred: SceneRecord, gt: SceneRecord, g: int, p: int | None, frames, cams):
-    """Per-frame primary, centroid-aligned and depth-aligned geometry of gt person ``g``;
-    (three dicts of lists, note)."""
-    primary: dict[str, list] = {k: [] for k in GEOMETRY}
-    aligned: dict[str, list] = {k: [] for k in GEOMETRY}
-    depth: dict[str, list] = {k: [] for k in GEOMETRY}
+# How each person's mesh is placed before scoring: "primary" as reconstructed (camera space),
+# "aligned" moved so its centroid meets the truth's (position error removed), "depth_aligned"
+# scaled about the camera centre to the truth's distance (only monocular scale removed).
+PLACEMENTS: dict[str, Callable[[trimesh.Trimesh, trimesh.Trimesh], trimesh.Trimesh]] = {
+    "primary": lambda pred, gt: pred,
+    "aligned": align_centroid,
+    "depth_aligned": align_depth,
+}
+
+
+def _geometry_person(
+    pred: SceneRecord, gt: SceneRecord, g: int, p: int | None, frames, cams
+) -> tuple[dict[str, dict[str, list[float]]], str | None]:
+    """Per-frame geometry of gt person ``g`` under each of :data:`PLACEMENTS`:
+    ``({placement: {metric: [value per frame]}}, note)``; the lists are empty, with the reason
+    in ``note``, when the person cannot be scored."""
+    scores: dict[str, dict[str, list[float]]] = {name: {k: [] for k in GEOMETRY} for name in PLACEMENTS}
     gmesh = gt.meshes[g]
     if p is None:
-        return primary, aligned, depth, "person not reconstructed (no match)"
+        return scores, "person not reconstructed (no match)"
     pmesh = pred.meshes[p]
     if gmesh is None or gmesh.empty:
-        return primary, aligned, depth, "no ground-truth mesh for this person"
+        return scores, "no ground-truth mesh for this person"
     if pmesh is None:
-        return primary, aligned, depth, "no people/<id>/posed.npz for this person"
+        return scores, "no people/<id>/posed.npz for this person"
     if pmesh.empty:
-        return primary, aligned, depth, "the reconstructed mesh is empty"
+        return scores, "the reconstructed mesh is empty"
     missing = 0
     for f in frames:
         if not pmesh.has(f):
@@ -83,11 +96,8 @@ def _geometry_person(pred: SceneRecord, gt: SceneRecord, g: int, p: int | None, 
         pm = _camera_mesh(pmesh.at(f), pmesh.faces, cam)
         v, fc = trimesh.remesh.subdivide_to_size(gm.vertices, gm.faces, max_edge=P2S_MAX_EDGE)
         fine = trimesh.Trimesh(v, fc, process=False)
-        for k, val in _geometry(pm, gm, fine).items():
-            primary[k].append(val)
-        for k, val in _geometry(align_centroid(pm, gm), gm, fine).items():
-            aligned[k].append(val)
-        for k, val in _geometry(align_depth(pm, gm), gm, fine).items():
-            depth[k].append(val)
+        for name, place in PLACEMENTS.items():
+            for k, val in _geometry(place(pm, gm), gm, fine).items():
+                scores[name][k].append(val)
     note = f"posed mesh missing in {missing} evaluated frames" if missing == len(frames) else None
-    return primary, aligned, depth, note
+    return scores, note
