@@ -72,6 +72,18 @@ METRICS = ("v_iou", "chamfer_cm", "p2s_cm", "nc", "psnr", "ssim", "lpips", "mpjp
            "interpenetration_l", "seg_iou", "mesh_seg_iou")
 
 
+def _scene_is_current(scene_dir: Path) -> bool:
+    """Whether ``scene_dir`` holds a scene this code would write: generated, and its video
+    encoded as today's :class:`VideoEncoding` says (a scene from before an encoder change
+    would give rows that measure the old video)."""
+    from multiply.synthetic.writer import VideoEncoding
+
+    config = scene_dir / "gt" / "config.json"
+    if not (scene_dir / "gt" / "body_params.npz").is_file() or not config.is_file():
+        return False
+    return json.loads(config.read_text()).get("video_encoding") == asdict(VideoEncoding())
+
+
 def run_case(case: Case, work: Path) -> list[dict]:
     """Run one case; returns the baseline row (once per scene) and the method row."""
     from multiply.evaluation.baseline import write_bodies, write_initial_bodies
@@ -81,7 +93,8 @@ def run_case(case: Case, work: Path) -> list[dict]:
     from multiply.training.bodies import load_bodies
 
     scene_dir = work / case.scene
-    if not (scene_dir / "gt" / "body_params.npz").is_file():
+    if not _scene_is_current(scene_dir):
+        shutil.rmtree(scene_dir, ignore_errors=True)
         synth(scene_dir, people=case.people, frames=case.frames, size=case.size, seed=case.seed, motion=case.motion, camera=case.camera)
     rows = []
     suffix = f"_seed{case.run_seed}" if case.run_seed else ""

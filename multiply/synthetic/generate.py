@@ -23,7 +23,7 @@ from multiply.synthetic.appearance import albedo
 from multiply.synthetic.garments import MATERIALS
 from multiply.synthetic.render import RenderConfig, SceneRenderer
 from multiply.synthetic.scene import Scene, SceneConfig, build_scene
-from multiply.synthetic.writer import save_json, save_npz, save_png, save_video
+from multiply.synthetic.writer import VideoEncoding, save_json, save_npz, save_png, save_video
 
 FORMAT_VERSION = 1
 
@@ -35,6 +35,7 @@ class SynthConfig:
     scene: SceneConfig = field(default_factory=SceneConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
     video: bool = True  # also write OUT/video.mp4
+    video_encoding: VideoEncoding = field(default_factory=VideoEncoding)
     self_occlusion: float = 0.12  # m: a keypoint is hidden by its own body this far in front of it
     other_occlusion: float = 0.0  # m: ... or by another person this far in front of it
     threads: int = 1  # torch threads while synthesising (small ops; machine-independent bytes)
@@ -174,7 +175,7 @@ def _render_all(scene: Scene, cfg: SynthConfig, out: Path) -> None:
     save_npz(out / "novel" / "depth.npz", {"depth": np.stack(novel_depth).astype(np.float32)})
     _write_keypoints(scene, out, np.stack(visible))
     if cfg.video:
-        save_video(out / "video.mp4", np.stack(frames), scene.config.fps)
+        save_video(out / "video.mp4", np.stack(frames), scene.config.fps, cfg.video_encoding)
 
 
 def _project_all(cams: Camera, points: Tensor) -> Tensor:
