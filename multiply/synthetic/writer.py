@@ -79,7 +79,8 @@ def save_video(path: Path, frames: np.ndarray, fps: float, encoding: VideoEncodi
     path.parent.mkdir(parents=True, exist_ok=True)
     F, H, W, _ = frames.shape
     rate = Fraction(fps).limit_denominator(1001)
-    with av.open(str(path), "w") as container:
+    # "bitexact": no creation time or library version in the file, so equal frames give equal bytes.
+    with av.open(str(path), "w", format="mp4", options={"fflags": "+bitexact"}) as container:
         stream = container.add_stream(enc.codec, rate=rate)
         stream.width, stream.height, stream.pix_fmt = W, H, enc.pix_fmt
         stream.options = {"crf": str(enc.crf), "preset": enc.preset, "threads": "1"}

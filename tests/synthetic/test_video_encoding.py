@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -64,5 +66,6 @@ def test_420_loses_the_stripes_444_keeps(tmp_path):
 def test_same_frames_same_bytes(tmp_path):
     frames = _frames(F=4)
     save_video(tmp_path / "a.mp4", frames, fps=10.0)
+    time.sleep(1.1)  # the MP4 header would hold the creation time, in seconds
     save_video(tmp_path / "b.mp4", frames, fps=10.0)
     assert (tmp_path / "a.mp4").read_bytes() == (tmp_path / "b.mp4").read_bytes()
