@@ -1,8 +1,9 @@
 """Per-person geometry of the evaluation protocol: V-IoU, Chamfer, P2S and normal consistency.
 
 Both meshes of a person are moved into each evaluated frame's gt camera and scored there
-(primary), after centroid alignment and after depth alignment (:data:`PLACEMENTS`). Split out of :mod:`multiply.evaluation.protocol`, which
-calls :func:`_geometry_person` per matched person and pools the values.
+(primary), after centroid alignment and after depth alignment (:data:`PLACEMENTS`). Split out
+of :mod:`multiply.evaluation.protocol`, which calls :func:`_geometry_person` per matched
+person and pools the values.
 """
 
 from __future__ import annotations
