@@ -209,8 +209,7 @@ def _evaluate(recon_dir: Path, gt_dir: Path, max_frames: int) -> dict:
         k: [] for k in (*PERSON_METRICS, *(f"{b}.{m}" for b in ALIGNMENTS for m in ALIGNED_METRICS))
     }
 
-    # Geometry (primary: camera space; aligned: per-person centroid; depth_aligned: per-person
-    # scale about the camera centre, the monocular ambiguity).
+    # Geometry under each placement (protocol_geometry.PLACEMENTS); primary values sit on the person itself.
     for g, p in enumerate(match):
         scores, note = _geometry_person(pred, gt, g, p, frames, cams)
         person = people[g]

@@ -62,7 +62,7 @@ class VideoEncoding:
     4:2:0 H.264 at 540p-1080p that the pipeline downscales to 256-512 px, which leaves its chroma
     at full resolution at the working size and averages its artefacts away (the clips in
     ``data/videos`` carry 1.25-2.6 bits per 256-px working pixel). 4:4:4 at CRF 18 gives 39.5 dB
-    at 0.44 bits per pixel on the hug, fewer bits than any of those clips
+    at 0.43 bits per pixel on the hug, fewer bits than any of those clips
     (docs/segmentation.md, *What the video's compression costs*). One thread keeps x264's
     output independent of the machine.
     """
@@ -77,7 +77,7 @@ def save_video(path: Path, frames: np.ndarray, fps: float, encoding: VideoEncodi
     """Write RGB frames [F, H, W, 3] uint8 as an MP4 with ``encoding`` (default :class:`VideoEncoding`)."""
     enc = encoding or VideoEncoding()
     path.parent.mkdir(parents=True, exist_ok=True)
-    F, H, W, _ = frames.shape
+    _, H, W, _ = frames.shape
     rate = Fraction(fps).limit_denominator(1001)
     # "bitexact": no creation time or library version in the file, so equal frames give equal bytes.
     with av.open(str(path), "w", format="mp4", options={"fflags": "+bitexact"}) as container:
