@@ -91,13 +91,18 @@ class InverseSkinning:
 
     def __call__(self, points: Tensor, person: int) -> tuple[Tensor, Tensor]:
         """Posed points [N, 3] of one person -> (canonical [N, 3], valid [N] bool)."""
+        canonical, valid, _ = self.map(points, person)
+        return canonical, valid
+
+    def map(self, points: Tensor, person: int) -> tuple[Tensor, Tensor, Tensor]:
+        """Like calling it, plus the nearest body vertex of each point (index [N] long)."""
         if self.lookups is not None:
             idx, dist = self.lookups[person].query(points)
         else:
             i, d = nearest_vertices(points, self.posed[person])
             idx, dist = i[:, 0].to(points.device), d[:, 0].to(points.device)
         T = self.inverse[person][idx]  # [N, 3, 4]
-        return apply_affine(T, points), dist < self.cutoff
+        return apply_affine(T, points), dist < self.cutoff, idx
 
 
 def forward_skin_points(

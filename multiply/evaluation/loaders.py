@@ -43,7 +43,7 @@ class PersonMeshes:
 
     faces: np.ndarray  # [Fc, 3] int
     vertices: np.ndarray  # [T, V, 3] world, row k is frame frame_ids[k]
-    colors: np.ndarray | None  # [V, 3] uint8, or None
+    colors: np.ndarray | None  # [V, 3] uint8 shared, [T, V, 3] per stored frame, or None
     frame_ids: np.ndarray  # [T] int
 
     def __post_init__(self) -> None:
@@ -55,6 +55,15 @@ class PersonMeshes:
     def at(self, frame: int) -> np.ndarray:
         """[V, 3] world vertices at source-video frame ``frame``."""
         return self.vertices[self._row[frame]]
+
+    def colors_at(self, frame: int) -> np.ndarray | None:
+        """[V, C] uint8 vertex colours at source-video frame ``frame`` (None if none or malformed)."""
+        c = self.colors
+        if c is None:
+            return None
+        if c.ndim == 3:
+            c = c[self._row[frame]] if len(c) == len(self.frame_ids) else None
+        return c if c is not None and c.ndim == 2 and len(c) == self.vertices.shape[1] else None
 
     @property
     def empty(self) -> bool:

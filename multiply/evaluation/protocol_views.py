@@ -38,11 +38,12 @@ def _render(pred: SceneRecord, frame: int, cam: Camera) -> tuple[np.ndarray, np.
             continue
         verts.append(torch.from_numpy(np.asarray(mesh.at(frame), np.float32)))
         faces.append(torch.from_numpy(mesh.faces))
-        if mesh.colors is None or len(mesh.colors) != mesh.vertices.shape[1]:
+        c = mesh.colors_at(frame)
+        if c is None:
             coloured = False
             colours.append(torch.full((mesh.vertices.shape[1], 3), 0.5))
         else:
-            colours.append(torch.from_numpy(np.asarray(mesh.colors[:, :3], np.float32) / 255.0))
+            colours.append(torch.from_numpy(np.asarray(c[:, :3], np.float32) / 255.0))
     if not verts:
         return np.zeros((cam.height, cam.width, 3)), np.zeros((cam.height, cam.width), bool), True
     frags = rasterize(verts, faces, cam)

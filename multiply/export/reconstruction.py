@@ -18,7 +18,7 @@ import numpy as np
 import torch
 import trimesh
 
-from multiply.deformation.skinning import forward_skin_points
+from multiply.deformation.skinning import forward_skin_points, nearest_vertices
 from multiply.export.marching import ExtractConfig, extract_sdf_grids, grid_to_mesh
 from multiply.export.writer import write_glb, write_png, write_scene_glb
 from multiply.rendering.raster import rasterize
@@ -33,13 +33,22 @@ class PersonMesh:
     id: str
     canonical: np.ndarray  # [V, 3]
     faces: np.ndarray  # [Fc, 3]
-    colors: np.ndarray  # [V, 3] uint8
+    colors: np.ndarray  # [V, 3] uint8 albedo (the colour field)
     posed: np.ndarray  # [F, V, 3] world
+    shaded: np.ndarray | None = None  # [F, V, 3] uint8: albedo under the scene's light per frame
+
+    def frame_colors(self, index: int) -> np.ndarray:
+        """[V, 3] uint8 colours as the video shows the person in frame row ``index``."""
+        return self.colors if self.shaded is None else self.shaded[index]
 
 
 @torch.no_grad()
 def extract_people(scene: LayeredScene, cfg: ExtractConfig, person_ids: list[str]) -> list[PersonMesh]:
-    """Marching cubes per person, colours from the colour field, posed by forward skinning."""
+    """Marching cubes per person, colours from the colour field, posed by forward skinning.
+
+    With the scene's shading on, ``colors`` is the albedo and ``shaded`` the per-frame colours
+    under the learned light, each vertex lit along the normal of its nearest body vertex (the
+    normal the vertex's samples were shaded with in training)."""
     f = scene.fields
     grids = extract_sdf_grids(f.sdf, f.box_lower, f.box_upper, cfg).cpu().numpy()
     level = scene.surface_level()
@@ -48,6 +57,10 @@ def extract_people(scene: LayeredScene, cfg: ExtractConfig, person_ids: list[str
     canon = bodies.canonical()
     F = bodies.frames
     transforms = bodies.canonical_to_posed_all()
+    body_normals = None
+    if scene.shading.enabled:
+        posed_bodies = bodies.posed_all().vertices.reshape(F, bodies.persons, -1, 3)
+        body_normals = torch.stack([scene.body_normals(posed_bodies[:, p]) for p in range(bodies.persons)], 1)
     people = []
     device = scene.scene_centre.device
     for p, mesh in enumerate(meshes):
@@ -59,7 +72,13 @@ def extract_people(scene: LayeredScene, cfg: ExtractConfig, person_ids: list[str
         posed = forward_skin_points(
             verts, canon.vertices[p], bodies.body.skinning_weights, transforms[:, p], k=scene.config.deformer.forward_k
         )
-        people.append(PersonMesh(person_ids[p], verts.cpu().numpy(), np.asarray(mesh.faces), colours, posed.cpu().numpy()))
+        shaded = None
+        if body_normals is not None:
+            idx = nearest_vertices(verts, canon.vertices[p])[0][:, 0].to(device)
+            albedo = torch.from_numpy(colours).float().to(device) / 255.0
+            light = scene.shading(body_normals[:, p, idx])  # [F, V, 3]
+            shaded = ((albedo[None] * light).clamp(0, 1) * 255 + 0.5).to(torch.uint8).cpu().numpy()
+        people.append(PersonMesh(person_ids[p], verts.cpu().numpy(), np.asarray(mesh.faces), colours, posed.cpu().numpy(), shaded))
     return people
 
 
@@ -79,18 +98,19 @@ def write_people(out: Path, people: list[PersonMesh], frame_ids: list[int], pose
     for person in people:
         base = out / "people" / person.id
         write_glb(base / "canonical.glb", person.canonical, person.faces, person.colors)
+        colors = person.colors if person.shaded is None else person.shaded
         np.savez_compressed(
             base / "posed.npz", faces=person.faces.astype(np.int32), vertices=person.posed.astype(np.float32),
-            colors=person.colors, frame_ids=np.array(frame_ids),
+            colors=colors, albedo=person.colors, frame_ids=np.array(frame_ids),
         )
         if posed_glb:
             for i, f in enumerate(frame_ids):
-                write_glb(base / "posed" / f"{f:04d}.glb", person.posed[i], person.faces, person.colors)
+                write_glb(base / "posed" / f"{f:04d}.glb", person.posed[i], person.faces, person.frame_colors(i))
 
 
 def write_scene(out: Path, people: list[PersonMesh], data: SceneData, frame: int = 0) -> None:
     cam = data.cameras[frame]
-    meshes = [(p.id, p.posed[frame], p.faces, p.colors) for p in people if len(p.faces)]
+    meshes = [(p.id, p.posed[frame], p.faces, p.frame_colors(frame)) for p in people if len(p.faces)]
     write_scene_glb(out / "scene.glb", meshes, cam.R.numpy(), cam.t.numpy())
 
 

@@ -19,6 +19,8 @@ from multiply.deformation.skinning import DeformerConfig, InverseSkinning
 from multiply.fields.background import BackgroundConfig, BackgroundField
 from multiply.fields.density import LaplaceDensity, silhouette_level
 from multiply.fields.person import PersonFieldConfig, PersonFields
+from multiply.fields.shading import Shading, ShadingConfig
+from multiply.rendering.raster import vertex_normals
 from multiply.rendering.volume import (
     RenderOutput,
     composite,
@@ -49,6 +51,7 @@ class SceneConfig:
     background: BackgroundConfig = field(default_factory=BackgroundConfig)
     deformer: DeformerConfig = field(default_factory=DeformerConfig)
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
+    shading: ShadingConfig = field(default_factory=ShadingConfig)
     beta_init: float = 0.1
     beta_min: float = 1e-3
     # Curvature radius (m) of a typical body part for the surface level (see
@@ -66,6 +69,7 @@ class FrameState:
     box_centre: Tensor  # [P, 3]
     box_axes: Tensor  # [P, 3, 3]
     box_half: Tensor  # [P, 3]
+    normals: Tensor | None = None  # [P, V, 3] posed body vertex normals (world), for shading
 
 
 class LayeredScene(nn.Module):
@@ -85,6 +89,7 @@ class LayeredScene(nn.Module):
         self.fields = fields
         self.background = background
         self.density = LaplaceDensity(config.beta_init, config.beta_min)
+        self.shading = Shading(config.shading)
         self.register_buffer("scene_centre", scene_centre.float())
         self.nearest = NearestCache(NearestGridConfig(padding=config.deformer.cutoff + 0.02))
 
@@ -109,21 +114,33 @@ class LayeredScene(nn.Module):
             pad = self.config.sampler.box_padding
             lo, hi = local.amin(1) - pad, local.amax(1) + pad
             centre = body.joints[:, 0] + torch.einsum("pij,pj->pi", axes, (lo + hi) / 2)
-        return FrameState(body, canon, inverse, centre, axes, (hi - lo) / 2)
+        normals = self.body_normals(body.vertices) if self.shading.enabled else None
+        return FrameState(body, canon, inverse, centre, axes, (hi - lo) / 2, normals)
+
+    def body_normals(self, vertices: Tensor) -> Tensor:
+        """Unit vertex normals [B, V, 3] of posed bodies [B, V, 3] (differentiable in the pose)."""
+        faces = self.bodies.body.faces.to(vertices.device)
+        return torch.stack([vertex_normals(v, faces) for v in vertices])
 
     def _query(
         self, state: FrameState, origins: Tensor, dirs: Tensor, t: Tensor, hit: Tensor, colour: bool
     ) -> tuple[Tensor, Tensor | None, Tensor]:
-        """Evaluate every person's field at its samples t [R, P, S] -> sdf, rgb, valid."""
+        """Evaluate every person's field at its samples t [R, P, S] -> sdf, rgb, valid.
+
+        With shading on, ``rgb`` is the field's albedo times the scene's light on the normal
+        of the sample's nearest posed body vertex."""
         R, P, S = t.shape
-        canon, valid, counts = [], [], []
+        shade = colour and state.normals is not None
+        canon, valid, counts, normals = [], [], [], []
         for p in range(P):
             rays = hit[:, p].nonzero()[:, 0]
             pts = origins[rays, None] + t[rays, p, :, None] * dirs[rays, None]
-            x, ok = state.inverse(pts.reshape(-1, 3), p)
+            x, ok, idx = state.inverse.map(pts.reshape(-1, 3), p)
             canon.append(x)
             valid.append(ok)
             counts.append(rays)
+            if shade:
+                normals.append(state.normals[p][idx])
         n_max = max(1, max(len(x) for x in canon))
         padded = torch.zeros(P, n_max, 3, dtype=t.dtype, device=t.device)
         for p, x in enumerate(canon):
@@ -131,6 +148,11 @@ class LayeredScene(nn.Module):
         if colour:
             out = self.fields(padded)
             sdf_p, rgb_p = out.sdf, out.rgb
+            if shade:
+                n_pad = torch.zeros(P, n_max, 3, dtype=t.dtype, device=t.device)
+                for p, n in enumerate(normals):
+                    n_pad[p, : len(n)] = n
+                rgb_p = rgb_p * self.shading(n_pad)
         else:
             sdf_p, rgb_p = self.fields.sdf(padded), None
         sdf = torch.full((R, P, S), 1.0, dtype=t.dtype, device=t.device)

@@ -34,6 +34,7 @@ class TrainerConfig:
     rays: int = 1024
     lr_planes: float = 1e-2
     lr_networks: float = 2e-3
+    lr_shading: float = 1e-2  # the scene light's SH coefficients (multiply.fields.shading)
     lr_pose: float = 1.5e-3
     lr_translation: float = 7.5e-4
     lr_shape: float = 5e-3
@@ -86,11 +87,12 @@ class Trainer:
         c = self.config
         s = self.scene
         planes = [p for n, p in s.named_parameters() if n.endswith("planes")]
-        plane_ids = {id(p) for p in planes}
-        body_ids = {id(p) for p in s.bodies.parameters()}
-        nets = [p for p in s.parameters() if id(p) not in plane_ids and id(p) not in body_ids]
+        light = [s.shading.coeffs]
+        own = {id(p) for p in planes + light} | {id(p) for p in s.bodies.parameters()}
+        nets = [p for p in s.parameters() if id(p) not in own]
         opt_fields = torch.optim.Adam(
-            [{"params": planes, "lr": c.lr_planes}, {"params": nets, "lr": c.lr_networks}]
+            [{"params": planes, "lr": c.lr_planes}, {"params": nets, "lr": c.lr_networks},
+             {"params": light, "lr": c.lr_shading}]
         )
         opt_body = torch.optim.Adam([{"params": [s.bodies.shape], "lr": c.lr_shape, "name": "shape"}])
         opt_frames = FrameAdam({"pose": (s.bodies.pose, c.lr_pose), "translation": (s.bodies.translation, c.lr_translation)})

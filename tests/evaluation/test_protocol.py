@@ -523,3 +523,21 @@ def test_bodies_in_a_camera_frame_score_like_the_same_bodies_in_the_world(scene:
     for k in ("v_iou", "chamfer_cm", "mpjpe_mm", "seg_iou"):
         assert a[k] == pytest.approx(b[k], abs=2e-3), (k, a[k], b[k])
     assert a["v_iou"] > 0.5 and a["mpjpe_mm"] < 1.0  # the true bodies, naked against the clothed truth
+
+
+def test_mesh_colours_shared_or_per_frame():
+    """posed.npz colours are one [V, 3] set or one per stored frame [T, V, 3] (shaded runs);
+    anything else is treated as no colours (the novel view then draws grey and says so)."""
+    from multiply.evaluation.loaders import PersonMeshes
+
+    faces = np.array([[0, 1, 2]])
+    verts = np.zeros((2, 3, 3))
+    shared = np.arange(9, dtype=np.uint8).reshape(3, 3)
+    per_frame = np.stack([shared, shared + 100])
+    frames = np.array([7, 9])
+    assert np.array_equal(PersonMeshes(faces, verts, shared, frames).colors_at(9), shared)
+    assert np.array_equal(PersonMeshes(faces, verts, per_frame, frames).colors_at(9), shared + 100)
+    assert np.array_equal(PersonMeshes(faces, verts, per_frame, frames).colors_at(7), shared)
+    assert PersonMeshes(faces, verts, per_frame[:1], frames).colors_at(9) is None  # rows != frames
+    assert PersonMeshes(faces, verts, shared[:2], frames).colors_at(7) is None  # rows != vertices
+    assert PersonMeshes(faces, verts, None, frames).colors_at(7) is None

@@ -7,6 +7,7 @@ then resumed from its checkpoint by a fresh trainer must reproduce it.
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -182,3 +183,77 @@ def test_surface_level_follows_beta(data, body):
     assert 0.0 < scene.surface_level() < silhouette_level(beta, SCENE.silhouette_radius)
     flat = build_scene(data, body, dataclasses.replace(SCENE, silhouette_radius=None), torch.device("cpu"), sdf_resolution=24)
     assert flat.surface_level() == 0.0
+
+
+def _lit(scene, light=(1.0, 0.0, 0.0)):
+    """Set the scene's shading to ambient 0.5 + 0.5 * (n . light) (orders 0 and 1 only)."""
+    from multiply.fields.shading import _C0, _C1
+
+    x, y, z = light
+    with torch.no_grad():
+        c = torch.zeros(9, 3)
+        c[0], c[1], c[2], c[3] = 0.5 / _C0, 0.5 * y / _C1, 0.5 * z / _C1, 0.5 * x / _C1
+        scene.shading.coeffs.copy_(c)
+    return scene
+
+
+def _render_frame(scene, data, f):
+    scene.eval()
+    sampler = RaySampler(data, rays=1)
+    ys, xs = torch.meshgrid(torch.arange(H), torch.arange(W), indexing="ij")
+    with torch.no_grad():
+        batch = sampler.batch_at(f, xs.flatten(), ys.flatten(), torch.device("cpu"))
+        out = scene.render(f, batch.origins, batch.dirs)
+    scene.train()
+    return out
+
+
+def test_shading_starts_as_the_plain_colour_field_and_lights_along_the_body_normal(data, body):
+    import dataclasses
+
+    from multiply.fields.shading import ShadingConfig
+
+    shaded = _scene(data, body)
+    torch.manual_seed(0)
+    plain = build_scene(data, body, dataclasses.replace(SCENE, shading=ShadingConfig(kind="none")), torch.device("cpu"), sdf_resolution=24)
+    for scene in (shaded, plain):  # a sharp surface: body pixels opaque, no background mixed in
+        with torch.no_grad():
+            scene.density.raw.fill_(0.005 - scene.density.beta_min)
+    a, b = _render_frame(shaded, data, 0), _render_frame(plain, data, 0)
+    assert torch.allclose(a.rgb, b.rgb, atol=1e-6)
+    # Lit from +x (the image's right: the camera looks along +y), the person's colour is the
+    # unshaded colour times 0.5 + 0.5 n.x of the body normal at that pixel.
+    lit = _render_frame(_lit(shaded), data, 0)
+    v = body.forward(body.default_shape(), data.init.pose[0], data.init.translation[0]).vertices[0]
+    cam = data.cameras[0]
+    frags = rasterize([v], [body.faces], cam)
+    n = interpolate(frags, [v], [body.faces], cam, [vertex_normals(v, body.faces)]).reshape(-1, 3)
+    person = frags.mask.reshape(-1) & (b.opacity[:, 0] > 0.99) & (b.rgb.mean(-1) > 0.05)
+    ratio = (lit.rgb[person] / b.rgb[person]).mean(-1)
+    expected = 0.5 + 0.5 * torch.nn.functional.normalize(n[person], dim=-1)[:, 0]
+    assert person.sum() > 100
+    assert torch.corrcoef(torch.stack([ratio, expected]))[0, 1] > 0.8  # 0.87: a sample takes its nearest vertex's normal
+    assert float((ratio - expected).abs().median()) < 0.05
+
+
+def test_export_writes_albedo_and_per_frame_shaded_colours(data, body, tmp_path):
+    from multiply.evaluation.loaders import load_reconstruction_record
+    from multiply.export.marching import ExtractConfig
+    from multiply.export.reconstruction import extract_people, write_people, write_poses
+
+    scene = _lit(_scene(data, body))
+    (person,) = extract_people(scene, ExtractConfig(coarse=16, fine=32), ["p0"])
+    assert person.shaded.shape == (data.frames, len(person.canonical), 3)
+    albedo = person.colors.astype(float)
+    lighter = person.canonical[:, 0] > np.median(person.canonical[:, 0])  # the body's +x side
+    ratio = person.shaded[0].astype(float).mean(-1) / np.maximum(albedo.mean(-1), 1)
+    assert ratio[lighter].mean() > ratio[~lighter].mean() + 0.1
+    # Frame 1 turns the left arm: its vertices change shading, the legs do not.
+    change = np.abs(person.shaded[1].astype(int) - person.shaded[0].astype(int)).max(-1)
+    assert (change > 8).sum() > 20 and np.median(change) <= 2
+    write_people(tmp_path, [person], [0, 1], posed_glb=False)
+    write_poses(tmp_path, scene, ["p0"], [0, 1])
+    with np.load(tmp_path / "people" / "p0" / "posed.npz") as z:
+        assert z["colors"].shape == person.shaded.shape and np.array_equal(z["albedo"], person.colors)
+    mesh = load_reconstruction_record(tmp_path).meshes[0]
+    assert np.array_equal(mesh.colors_at(1), person.shaded[1])
