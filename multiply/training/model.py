@@ -2,7 +2,8 @@
 
 ``render`` takes rays of one frame and returns the layer-wise composite: each person's samples
 are mapped to canonical space by inverse skinning, evaluated in that person's field (all
-persons in one batched call), turned into opacity with VolSDF's Laplace density, then merged
+persons in one batched call), turned into opacity with VolSDF's Laplace density and coloured
+by the field's albedo times the scene's light (:mod:`multiply.fields.shading`), then merged
 with the other people's samples by depth and composited in front of the background.
 """
 
