@@ -142,18 +142,12 @@ class LayeredScene(nn.Module):
             counts.append(rays)
             if shade:
                 normals.append(state.normals[p][idx])
-        n_max = max(1, max(len(x) for x in canon))
-        padded = torch.zeros(P, n_max, 3, dtype=t.dtype, device=t.device)
-        for p, x in enumerate(canon):
-            padded[p, : len(x)] = x
+        padded = _pad(canon)
         if colour:
             out = self.fields(padded)
             sdf_p, rgb_p = out.sdf, out.rgb
             if shade:
-                n_pad = torch.zeros(P, n_max, 3, dtype=t.dtype, device=t.device)
-                for p, n in enumerate(normals):
-                    n_pad[p, : len(n)] = n
-                rgb_p = rgb_p * self.shading(n_pad)
+                rgb_p = rgb_p * self.shading(_pad(normals))
         else:
             sdf_p, rgb_p = self.fields.sdf(padded), None
         sdf = torch.full((R, P, S), 1.0, dtype=t.dtype, device=t.device)
@@ -187,6 +181,15 @@ class LayeredScene(nn.Module):
         frame_idx = torch.full((origins.shape[0],), frame, dtype=torch.long, device=origins.device)
         bg = self.background(origins - self.scene_centre, dirs, frame_idx)
         return composite(t, alpha, rgb, bg)
+
+
+def _pad(rows: list[Tensor]) -> Tensor:
+    """Per-person point lists [N_p, C] -> one zero-padded batch [P, max N_p (at least 1), C]."""
+    n_max = max(1, max(len(x) for x in rows))
+    out = rows[0].new_zeros(len(rows), n_max, rows[0].shape[-1])
+    for p, x in enumerate(rows):
+        out[p, : len(x)] = x
+    return out
 
 
 def _put(target: Tensor, rays: Tensor, person: int, values: Tensor) -> Tensor:

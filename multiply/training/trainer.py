@@ -90,10 +90,10 @@ class Trainer:
         light = [s.shading.coeffs]
         own = {id(p) for p in planes + light} | {id(p) for p in s.bodies.parameters()}
         nets = [p for p in s.parameters() if id(p) not in own]
-        opt_fields = torch.optim.Adam(
-            [{"params": planes, "lr": c.lr_planes}, {"params": nets, "lr": c.lr_networks},
-             {"params": light, "lr": c.lr_shading}]
-        )
+        groups = [{"params": planes, "lr": c.lr_planes}, {"params": nets, "lr": c.lr_networks}]
+        if s.shading.enabled:  # with shading off the coefficients stay frozen at S = 1
+            groups.append({"params": light, "lr": c.lr_shading})
+        opt_fields = torch.optim.Adam(groups)
         opt_body = torch.optim.Adam([{"params": [s.bodies.shape], "lr": c.lr_shape, "name": "shape"}])
         opt_frames = FrameAdam({"pose": (s.bodies.pose, c.lr_pose), "translation": (s.bodies.translation, c.lr_translation)})
         return opt_fields, opt_body, opt_frames
