@@ -9,6 +9,7 @@ file only, so the two always agree (``multiply bench --table-only`` re-renders i
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -84,6 +85,43 @@ def _scene_is_current(scene_dir: Path) -> bool:
     return json.loads(config.read_text()).get("video_encoding") == asdict(VideoEncoding())
 
 
+@dataclass(frozen=True)
+class CpuSample:
+    """CPU seconds used by the whole machine and by this process (and its waited children)."""
+
+    machine_busy_s: float
+    own_s: float
+    time_s: float
+
+
+def cpu_sample() -> CpuSample | None:
+    """The machine's busy CPU time from ``/proc/stat`` (None where there is none, e.g. macOS)."""
+    try:
+        with open("/proc/stat") as f:
+            ticks = [int(x) for x in f.readline().split()[1:9]]  # user nice system idle iowait irq softirq steal
+    except (OSError, ValueError):
+        return None
+    busy = sum(ticks) - ticks[3] - ticks[4]
+    t = os.times()
+    return CpuSample(busy / os.sysconf("SC_CLK_TCK"), t.user + t.system + t.children_user + t.children_system, time.monotonic())
+
+
+def background_load(start: CpuSample | None, end: CpuSample | None) -> float | None:
+    """Mean number of cores other processes kept busy between two samples.
+
+    A timing row is only honest alone on the machine: a second torch job beside a row on the
+    2-core machine made it 3x slower (docs/benchmarks.md, the 2p hug raw row). Recorded per row
+    so that a reader (and the table) can tell.
+    """
+    if start is None or end is None or end.time_s <= start.time_s:
+        return None
+    other = (end.machine_busy_s - start.machine_busy_s) - (end.own_s - start.own_s)
+    return max(0.0, other / (end.time_s - start.time_s))
+
+
+BUSY_CORES = 0.25  # background load above which the table flags a row's wall time
+
+
 def run_case(case: Case, work: Path) -> list[dict]:
     """Run one case; returns the baseline row (once per scene) and the method row."""
     from multiply.evaluation.baseline import write_bodies, write_initial_bodies
@@ -111,14 +149,16 @@ def run_case(case: Case, work: Path) -> list[dict]:
     # A run directory left by an earlier bench holds a finished checkpoint, and `reconstruct`
     # resumes from it: the row would re-evaluate the old run, not measure this code.
     shutil.rmtree(out, ignore_errors=True)
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), cpu_sample()
     result = reconstruct(scene_dir / "video.mp4", out, opts)
     wall = time.perf_counter() - t0
+    load = background_load(cpu0, cpu_sample())
     metrics = evaluate(out, scene_dir / "gt")
     rep = result.report
     extra = {
         "wall_s": wall, "timings_s": rep["timings_s"], "stage_seconds": rep["stage_seconds"],
         "peak_rss_mb": rep["peak_rss_mb"], "steps": rep["steps"], "device": rep["device"],
+        "background_load_cores": None if load is None else round(load, 2),
         "final_confidence": rep["confidence"][-1]["confidence"] if rep.get("confidence") else None,
     }
     # What perception's body fit alone scores. Its person ids are track ids, not the truth's:
@@ -237,6 +277,15 @@ def _seed_tables(rows: list[dict]) -> list[str]:
     return lines
 
 
+def _label(row: dict) -> str:
+    """A row's method, with its note and a flag when other processes shared the CPU during it."""
+    notes = [row["note"]] if row.get("note") else []
+    load = row.get("background_load_cores")
+    if load is not None and load > BUSY_CORES:
+        notes.append(f"wall time beside other load: {load:.1f} cores")
+    return f"{row['method']} ({'; '.join(notes)})" if notes else row["method"]
+
+
 def render_table(rows: list[dict]) -> str:
     """The markdown of docs/benchmarks.md, from the results rows only."""
     lines = [
@@ -248,7 +297,9 @@ def render_table(rows: list[dict]) -> str:
         "the ablation's other run seeds are summarised after the stage times. The `aligned` columns move each",
         "reconstructed person, per frame, so that its centroid meets the truth's (what is left without the position error);",
         "the `depth-aligned` columns scale each person about the camera centre to the truth's distance (what is left",
-        "without the monocular scale ambiguity, which one view cannot resolve; — where a row predates it).", "",
+        "without the monocular scale ambiguity, which one view cannot resolve; — where a row predates it).",
+        "A method marked *wall time beside other load* ran while other processes kept that many cores busy",
+        "(`background_load_cores` in the results): its quality figures stand, its time is not its own.", "",
         "| scene | method | " + " | ".join(METRICS) + " | " + " | ".join(f"{k} aligned" for k in ALIGNED)
         + " | " + " | ".join(f"{k} depth-aligned" for k in ALIGNED) + " | wall s | peak RSS MB |",
         "|---" * (len(METRICS) + 2 * len(ALIGNED) + 4) + "|",
@@ -257,7 +308,7 @@ def render_table(rows: list[dict]) -> str:
     for r in rows:
         cells = ([_fmt(r["metrics"].get(k)) for k in METRICS] + [_fmt((r.get("aligned") or {}).get(k)) for k in ALIGNED]
                  + [_fmt((r.get("depth_aligned") or {}).get(k)) for k in ALIGNED])
-        method = f"{r['method']} ({r['note']})" if r.get("note") else r["method"]
+        method = _label(r)
         lines.append(f"| {r['scene']} | {method} | " + " | ".join(cells) + f" | {_fmt(r.get('wall_s'))} | {_fmt(r.get('peak_rss_mb'))} |")
     lines += ["", "## Time per stage (seconds)", "", "| scene | method | stages |", "|---|---|---|"]
     for r in rows:

@@ -65,3 +65,43 @@ def test_seed_tables_give_mean_sd_and_paired_changes():
 
 def test_seed_tables_absent_with_one_seed():
     assert "## Ablation over run seeds" not in render_table([_row("initial bodies", 0.4)])
+
+
+def test_rows_run_beside_other_load_are_flagged():
+    busy = {**_row("(a) engine", 0.7, note="older engine"), "background_load_cores": 1.23}
+    quiet = {**_row("(b) prompting", 0.71), "background_load_cores": 0.05}
+    lines = render_table([busy, quiet]).splitlines()
+    assert any(line.startswith("| 2p_hug | (a) engine (older engine; wall time beside other load: 1.2 cores) |") for line in lines)
+    assert any(line.startswith("| 2p_hug | (b) prompting | 0.710 |") for line in lines)
+
+
+def test_background_load_counts_other_processes_not_this_one():
+    import subprocess
+    import sys
+    import time
+
+    import pytest
+
+    from multiply.bench import background_load, cpu_sample
+
+    if cpu_sample() is None:
+        pytest.skip("no /proc/stat on this system")
+    # Another process spinning for the whole interval: about one core of background load.
+    spinner = subprocess.Popen([sys.executable, "-c", "import time\nt = time.time()\nwhile time.time() - t < 30: pass"])
+    try:
+        time.sleep(0.3)  # let it start
+        start = cpu_sample()
+        time.sleep(1.5)
+        end = cpu_sample()
+    finally:
+        spinner.kill()
+        spinner.wait()
+    beside = background_load(start, end)
+    assert beside > 0.6
+    # This process's own work is not background load: the same 1.5 s spun here reads about one
+    # core less (whatever else the machine runs shows in both).
+    start = cpu_sample()
+    t = time.monotonic()
+    while time.monotonic() - t < 1.5:
+        pass
+    assert background_load(start, cpu_sample()) < beside - 0.5
