@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
-from multiply.bench import METRICS, render_table
+import subprocess
+import sys
+import time
+
+import pytest
+
+from multiply.bench import METRICS, background_load, cpu_sample, render_table
 
 
 def _row(method: str, v_iou: float, note: str | None = None) -> dict:
@@ -76,16 +82,8 @@ def test_rows_run_beside_other_load_are_flagged():
 
 
 def test_background_load_counts_other_processes_not_this_one():
-    import subprocess
-    import sys
-    import time
-
-    import pytest
-
-    from multiply.bench import background_load, cpu_sample
-
-    if cpu_sample() is None:
-        pytest.skip("no /proc/stat on this system")
+    if cpu_sample() is None:  # the measure reads Linux's /proc/stat
+        pytest.skip("no /proc/stat on this system (not Linux)")
     # Another process spinning for the whole interval: about one core of background load.
     spinner = subprocess.Popen([sys.executable, "-c", "import time\nt = time.time()\nwhile time.time() - t < 30: pass"])
     try:
