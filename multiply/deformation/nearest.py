@@ -7,6 +7,10 @@ answer is one gather. Grids are rebuilt only when the body has moved by more tha
 ``rebuild_motion`` since they were built (poses change slowly during optimisation). The
 answer is exact up to half a cell; the skinning weights it selects vary smoothly, and the
 distance is only used for the empty-space cutoff.
+
+A grid is a deterministic function of the vertices it was built from, so the cache's state is
+just those vertices per key (``state_dict``): a resumed run that loads them answers, and
+rebuilds, exactly as the uninterrupted run would have.
 """
 
 from __future__ import annotations
@@ -74,6 +78,18 @@ class NearestCache:
 
     def clear(self) -> None:
         self.grids.clear()
+
+    def state_dict(self) -> dict[str, object]:
+        """The build vertices of every grid: what rebuilds the cache exactly (checkpoints)."""
+        keys = sorted(self.grids)
+        return {"keys": keys, "vertices": [self.grids[k].vertices.cpu() for k in keys], "builds": self.builds}
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        """Rebuild the grids from :meth:`state_dict`'s vertices (one build per key)."""
+        self.grids = {
+            tuple(k): VoxelNearest(v, self.config) for k, v in zip(state["keys"], state["vertices"], strict=True)
+        }
+        self.builds = int(state["builds"])
 
     def get(self, frame: int, person: int, vertices: Tensor) -> VoxelNearest:
         key = (frame, person)

@@ -121,11 +121,6 @@ class Trainer:
                 done = self.step - start_step
                 rate = (time.perf_counter() - start_time) / max(done, 1)
                 progress(ProgressEvent(f"optimise:{stage.name}", self.step, total, self.step / total, rate * (total - self.step), terms))
-            if self.step % self.config.checkpoint_every == 0:
-                # The nearest-vertex grids depend on when they were built; dropping them at
-                # every checkpoint boundary (saved or not) makes a resumed run rebuild at the
-                # same steps as an uninterrupted one.
-                self.scene.nearest.clear()
             if self.checkpoint is not None and (self.step % self.config.checkpoint_every == 0 or self.step == total):
                 self.save_checkpoint()
         return TrainResult(self.history, self.stage_seconds, resumed, self.step)
@@ -209,6 +204,7 @@ class Trainer:
             "reliable": self.reliable,
             "refreshes": self.refreshes,
             "masks": self.data.masks,
+            "nearest": self.scene.nearest.state_dict(),
         }
         tmp = self.checkpoint.with_suffix(".tmp")
         self.checkpoint.parent.mkdir(parents=True, exist_ok=True)
@@ -219,8 +215,13 @@ class Trainer:
         if self.checkpoint is None or not self.checkpoint.exists():
             return 0
         state = torch.load(self.checkpoint, map_location=self.device, weights_only=False)
-        self.scene.nearest.clear()
         self.scene.load_state_dict(state["model"])
+        # The grids' build vertices: the resumed run answers and rebuilds as the uninterrupted one
+        # (a checkpoint without them starts with empty grids: the same quality, not bitwise).
+        if state.get("nearest") is not None:
+            self.scene.nearest.load_state_dict(state["nearest"])
+        else:
+            self.scene.nearest.clear()
         self.opt_fields.load_state_dict(state["opt_fields"])
         self.opt_body.load_state_dict(state["opt_body"])
         self.opt_frames.load_state_dict(state["opt_frames"])

@@ -112,3 +112,25 @@ def test_nearest_cache_rebuilds_only_after_motion():
     assert cache.get(0, 0, verts + 0.05) is not first and cache.builds == 2
     cache.get(1, 0, verts)
     assert cache.builds == 3
+
+
+def test_nearest_cache_state_rebuilds_the_same_grids():
+    """A resumed run must answer and rebuild exactly as the uninterrupted one (checkpoints)."""
+    gen = torch.Generator().manual_seed(3)
+    verts = torch.rand(200, 3, generator=gen)
+    cfg = NearestGridConfig(cell=0.05, rebuild_motion=0.02)
+    cache = NearestCache(cfg)
+    cache.get(0, 0, verts)
+    cache.get(2, 1, verts + 0.3)
+    restored = NearestCache(cfg)
+    restored.load_state_dict(cache.state_dict())
+    assert sorted(restored.grids) == [(0, 0), (2, 1)] and restored.builds == cache.builds == 2
+    points = torch.rand(500, 3, generator=gen) * 1.4 - 0.2
+    for key in cache.grids:
+        for a, b in zip(cache.grids[key].query(points), restored.grids[key].query(points), strict=True):
+            assert torch.equal(a, b)
+    # Staleness is measured from the same build vertices: a small move keeps, a large one rebuilds.
+    moved = verts + 0.01
+    assert restored.get(0, 0, moved) is restored.grids[0, 0] and restored.builds == 2
+    restored.get(0, 0, verts + 0.05)
+    assert restored.builds == 3
