@@ -164,7 +164,6 @@ def fit_to_masks(
     sample_weights = masks.cpu().reshape(Fn * P, H * W).float() + 1e-12  # drawn on the CPU (seeded)
     cams = cameras.to(dev)
     history: list[float] = []
-    inside_px = cover_px = float("nan")
     use_pen = P > 1 and cfg.w_interpenetration > 0
     faces = body.faces.to(dev)
     pen_nearest: dict[tuple[int, int], Tensor] = {}
@@ -183,16 +182,20 @@ def fit_to_masks(
         d_in = d_in.reshape(Fn, P, n_sil)
         inside = (d_in.pow(2).mean(-1) * active).sum() / active.sum().clamp_min(1)
 
-        # Mask pixels drawn uniformly from each person's mask (with replacement).
-        pix = torch.multinomial(sample_weights, cfg.pixels, replacement=True, generator=gen).to(dev)  # [F*P, S]
-        pxy = torch.stack([pix % W, pix // W], -1).float() + 0.5
-        own = uv.reshape(Fn * P, n_sil, 2) / side
-        nearest = _nearest_projected(pxy / side, own)  # [F*P, S]; only the chosen pair carries gradient
-        picked = torch.gather(own, 1, nearest[..., None].expand(-1, -1, 2))
-        d2 = (pxy / side - picked).pow(2).sum(-1)  # [F*P, S]
-        r2 = cfg.rho**2
-        cover_gm = (d2 / (d2 + r2)).mean(-1).reshape(Fn, P)
-        cover = (cover_gm * active).sum() / active.sum().clamp_min(1)
+        # Mask pixels drawn uniformly from each person's mask (with replacement). Without the
+        # cover term (segmented masks: keypoints only) it is measured once, for the report.
+        if cfg.w_cover > 0 or it == cfg.iterations - 1:
+            pix = torch.multinomial(sample_weights, cfg.pixels, replacement=True, generator=gen).to(dev)  # [F*P, S]
+            pxy = torch.stack([pix % W, pix // W], -1).float() + 0.5
+            own = uv.reshape(Fn * P, n_sil, 2) / side
+            nearest = _nearest_projected(pxy / side, own)  # [F*P, S]; only the chosen pair carries gradient
+            picked = torch.gather(own, 1, nearest[..., None].expand(-1, -1, 2))
+            d2 = (pxy / side - picked).pow(2).sum(-1)  # [F*P, S]
+            r2 = cfg.rho**2
+            cover_gm = (d2 / (d2 + r2)).mean(-1).reshape(Fn, P)
+            cover = (cover_gm * active).sum() / active.sum().clamp_min(1)
+        else:
+            cover = uv.new_zeros(())
 
         loss = (
             cfg.w_inside * inside / (cfg.rho**2)
@@ -232,7 +235,8 @@ def fit_to_masks(
         history.append(float(loss.detach()))
         if on_step is not None:
             on_step(len(history), cfg.iterations)
-        inside_px = float((d_in.detach().mean(-1) * active).sum() / active.sum().clamp_min(1)) * side
-        cover_px = float((d2.detach().sqrt().mean(-1).reshape(Fn, P) * active).sum() / active.sum().clamp_min(1)) * side
+    # The last iteration's mean distances, in pixels (report.json's body_fit summary).
+    inside_px = float((d_in.detach().mean(-1) * active).sum() / active.sum().clamp_min(1)) * side
+    cover_px = float((d2.detach().sqrt().mean(-1).reshape(Fn, P) * active).sum() / active.sum().clamp_min(1)) * side
     fitted = BodyInit(shape.detach().cpu().clone(), pose.detach().cpu().clone(), transl.detach().cpu().clone())
     return SilhouetteFitResult(fitted, history, inside_px, cover_px)

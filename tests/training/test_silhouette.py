@@ -135,3 +135,24 @@ def test_interpenetrating_bodies_are_pushed_apart(body):
     print(f"overlap {before:.2f} l -> {after_off:.2f} l without the term, {after_on:.2f} l with it")
     assert after_off > 0.8 * before
     assert after_on < 0.1 * before
+
+
+def test_keypoints_alone_fit_and_the_mask_distances_are_still_reported(body):
+    """Segmented masks are not trusted: the fit runs on the keypoints only (w_inside = w_cover = 0,
+    the presets' ``fit_segmented``). The cover term is then measured once, for the report."""
+    cams = _cameras()
+    truth = _truth(body)
+    with torch.no_grad():
+        posed = body.forward(truth.shape.repeat(F_, 1), truth.pose.reshape(F_ * P, -1, 3), truth.translation.reshape(F_ * P, 3))
+    kp3 = posed.keypoints.reshape(F_, P * 17, 3)
+    uv = cams.project(kp3)[0].reshape(F_, P, 17, 2)
+    keypoints = torch.cat([uv, torch.ones(F_, P, 17, 1)], -1)
+    start = BodyInit(truth.shape.clone(), truth.pose.clone(), truth.translation + torch.tensor([0.08, 0.0, 0.05]))
+    cfg = SilhouetteFitConfig(iterations=60, vertices=800, w_inside=0.0, w_cover=0.0, w_temporal=30.0)
+    res = fit_to_masks(body, start, _masks(body, truth, cams), cams, cfg, keypoints=keypoints)
+    lateral = [0, 2]
+    err_before = (start.translation - truth.translation)[..., lateral].norm(dim=-1).mean()
+    err_after = (res.init.translation - truth.translation)[..., lateral].norm(dim=-1).mean()
+    assert err_after < 0.5 * err_before, (err_before, err_after)
+    assert np.isfinite(res.cover_px) and np.isfinite(res.inside_px)
+    assert res.cover_px < 3.0, res.cover_px  # the bodies are back on their masks
