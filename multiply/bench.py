@@ -122,6 +122,36 @@ def background_load(start: CpuSample | None, end: CpuSample | None) -> float | N
 BUSY_CORES = 0.25  # background load above which the table flags a row's wall time
 
 
+def machine() -> dict:
+    """What a row ran on: CPU model, cores, torch version and threads.
+
+    Rows from different machines differ by more than their code: the raw-video rows' perception
+    fit moved by 0.02-0.04 V-IoU between two machines running the same code (docs/benchmarks.md).
+    """
+    import platform
+
+    import torch
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__, "torch_threads": torch.get_num_threads()}
+
+
+def file_sha256(path: Path) -> str:
+    """Hex sha256 of a file: the scene video a row was measured on (scenes are regenerated per machine)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
 def run_case(case: Case, work: Path) -> list[dict]:
     """Run one case; returns the baseline row (once per scene) and the method row."""
     from multiply.evaluation.baseline import write_bodies, write_initial_bodies
@@ -159,6 +189,7 @@ def run_case(case: Case, work: Path) -> list[dict]:
         "wall_s": wall, "timings_s": rep["timings_s"], "stage_seconds": rep["stage_seconds"],
         "peak_rss_mb": rep["peak_rss_mb"], "steps": rep["steps"], "device": rep["device"],
         "background_load_cores": None if load is None else round(load, 2),
+        "machine": machine(), "video_sha256": file_sha256(scene_dir / "video.mp4"),
         "final_confidence": rep["confidence"][-1]["confidence"] if rep.get("confidence") else None,
     }
     # What perception's body fit alone scores. Its person ids are track ids, not the truth's:
@@ -299,7 +330,10 @@ def render_table(rows: list[dict]) -> str:
         "the `depth-aligned` columns scale each person about the camera centre to the truth's distance (what is left",
         "without the monocular scale ambiguity, which one view cannot resolve; — where a row predates it).",
         "A method marked *wall time beside other load* ran while other processes kept that many cores busy",
-        "(`background_load_cores` in the results): its quality figures stand, its time is not its own.", "",
+        "(`background_load_cores` in the results): its quality figures stand, its time is not its own.",
+        "Each row also records its machine (`machine`) and the sha256 of the scene video it ran on",
+        "(`video_sha256`; scenes are generated on each machine): the raw-video rows' perception moved by",
+        "0.02-0.04 V-IoU between two machines running the same code.", "",
         "| scene | method | " + " | ".join(METRICS) + " | " + " | ".join(f"{k} aligned" for k in ALIGNED)
         + " | " + " | ".join(f"{k} depth-aligned" for k in ALIGNED) + " | wall s | peak RSS MB |",
         "|---" * (len(METRICS) + 2 * len(ALIGNED) + 4) + "|",

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import hashlib
 import subprocess
 import sys
 import time
 
 import pytest
 
-from multiply.bench import METRICS, background_load, cpu_sample, render_table
+from multiply.bench import METRICS, background_load, cpu_sample, file_sha256, machine, render_table
 
 
 def _row(method: str, v_iou: float, note: str | None = None) -> dict:
@@ -103,3 +104,16 @@ def test_background_load_counts_other_processes_not_this_one():
     while time.monotonic() - t < 1.5:
         pass
     assert background_load(start, cpu_sample()) < beside - 0.5
+
+
+def test_rows_record_the_machine_and_the_scene_video(tmp_path):
+    """Which CPU and which video a row was measured on: raw-video rows differ between machines."""
+    info = machine()
+    assert isinstance(info["cpu"], str) and info["cpu"]
+    assert info["cores"] >= 1 and info["torch_threads"] >= 1 and info["torch"]
+    video = tmp_path / "video.mp4"
+    data = bytes(range(256)) * 5000  # over one read block
+    video.write_bytes(data)
+    assert file_sha256(video) == hashlib.sha256(data).hexdigest()
+    video.write_bytes(data[:-1] + b"x")
+    assert file_sha256(video) != hashlib.sha256(data).hexdigest()
