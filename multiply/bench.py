@@ -15,6 +15,8 @@ import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
+from multiply.fetch import sha256_file
+
 ENGINE_ONLY = {"prompting": False, "alternation": False, "contact": False}
 
 
@@ -141,17 +143,6 @@ def machine() -> dict:
     return {"cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__, "torch_threads": torch.get_num_threads()}
 
 
-def file_sha256(path: Path) -> str:
-    """Hex sha256 of a file: the scene video a row was measured on (scenes are regenerated per machine)."""
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def run_case(case: Case, work: Path) -> list[dict]:
     """Run one case; returns the baseline row (once per scene) and the method row."""
     from multiply.evaluation.baseline import write_bodies, write_initial_bodies
@@ -189,7 +180,7 @@ def run_case(case: Case, work: Path) -> list[dict]:
         "wall_s": wall, "timings_s": rep["timings_s"], "stage_seconds": rep["stage_seconds"],
         "peak_rss_mb": rep["peak_rss_mb"], "steps": rep["steps"], "device": rep["device"],
         "background_load_cores": None if load is None else round(load, 2),
-        "machine": machine(), "video_sha256": file_sha256(scene_dir / "video.mp4"),
+        "machine": machine(), "video_sha256": sha256_file(scene_dir / "video.mp4"),
         "final_confidence": rep["confidence"][-1]["confidence"] if rep.get("confidence") else None,
     }
     # What perception's body fit alone scores. Its person ids are track ids, not the truth's:

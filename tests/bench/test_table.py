@@ -9,7 +9,8 @@ import time
 
 import pytest
 
-from multiply.bench import METRICS, background_load, cpu_sample, file_sha256, machine, render_table
+from multiply.bench import METRICS, background_load, cpu_sample, machine, render_table
+from multiply.fetch import sha256_file
 
 
 def _row(method: str, v_iou: float, note: str | None = None) -> dict:
@@ -114,6 +115,6 @@ def test_rows_record_the_machine_and_the_scene_video(tmp_path):
     video = tmp_path / "video.mp4"
     data = bytes(range(256)) * 5000  # over one read block
     video.write_bytes(data)
-    assert file_sha256(video) == hashlib.sha256(data).hexdigest()
+    assert sha256_file(video) == hashlib.sha256(data).hexdigest()
     video.write_bytes(data[:-1] + b"x")
-    assert file_sha256(video) != hashlib.sha256(data).hexdigest()
+    assert sha256_file(video) != hashlib.sha256(data).hexdigest()
