@@ -12,7 +12,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from multiply.evaluation.lpips import default_asset_dir, fetch_lpips_weights, weights_path
-from multiply.perception.assets import MEDIAPIPE_VERSION, blazepose_dir, fetch_blazepose
+from multiply.perception.assets import (
+    MEDIAPIPE_VERSION,
+    POSE_NPM_VERSION,
+    blazepose_dir,
+    fetch_blazepose,
+    fetch_blazepose_heavy,
+    heavy_dir,
+)
 
 
 @dataclass(frozen=True)
@@ -40,6 +47,13 @@ ASSETS: tuple[Asset, ...] = (
         "Apache-2.0 (Google MediaPipe BlazePose detector and full landmark model)",
         lambda d: blazepose_dir(d) / "pose_landmark_full.tflite",
         lambda d: fetch_blazepose(d),
+    ),
+    Asset(
+        "blazepose-heavy",
+        f"npm @mediapipe/pose@{POSE_NPM_VERSION} (tarball, sha256 pinned; one .tflite member)",
+        "Apache-2.0 (Google MediaPipe BlazePose heavy landmark model; the perception default)",
+        lambda d: heavy_dir(d) / "pose_landmark_heavy.tflite",
+        lambda d: fetch_blazepose_heavy(d),
     ),
 )
 

@@ -1,4 +1,4 @@
-"""BlazePose model files, extracted from one pinned ``mediapipe`` wheel on PyPI.
+"""BlazePose model files, extracted from pinned registry packages (PyPI and npm).
 
 :func:`fetch_blazepose` downloads ``mediapipe-0.10.21-cp311-cp311-manylinux_2_28_x86_64.whl``
 (through the PyPI JSON API, or ``pip download`` as a fallback that honours pip's mirror
@@ -9,6 +9,15 @@ the same on every platform that runs this code: it is only unzipped.
 
 :func:`model_paths` returns the stored files and raises ``MultiplyError("missing_asset")``
 naming ``multiply assets fetch`` when they are absent or damaged.
+
+The *heavy* landmark model is not in the wheel. :func:`fetch_blazepose_heavy` takes it from the
+npm package ``@mediapipe/pose`` (same I/O as the full model; its ``pose_landmark_full.tflite``
+is byte-identical to the wheel's): the pinned tarball (registry JSON, or ``npm pack`` as a
+fallback that honours npm's registry configuration) is checked by sha256 and only
+``package/pose_landmark_heavy.tflite`` is read out of it, into ``<asset_dir>/blazepose-heavy/``.
+Measured on the synthetic hugs (docs/perception.md, *Landmark model*): every half-visible person
+found where the full model missed up to 62 % of one person's frames, and the raw-video body
+fit's MPJPE down by 20-40 mm, for about 20 ms more per crop on 2 CPU cores.
 """
 
 from __future__ import annotations
@@ -18,6 +27,7 @@ import json
 import os
 import subprocess
 import sys
+import tarfile
 import tempfile
 import urllib.request
 import zipfile
@@ -31,12 +41,19 @@ from multiply.progress import MultiplyError
 
 __all__ = [
     "BLAZEPOSE_FILES",
+    "HEAVY_FILES",
+    "LANDMARK_MODELS",
+    "POSE_NPM_TARBALL",
+    "POSE_NPM_TARBALL_SHA256",
+    "POSE_NPM_VERSION",
     "MEDIAPIPE_VERSION",
     "MEDIAPIPE_WHEEL",
     "MEDIAPIPE_WHEEL_SHA256",
     "BlazePoseModels",
     "blazepose_dir",
     "fetch_blazepose",
+    "fetch_blazepose_heavy",
+    "heavy_dir",
     "model_paths",
 ]
 
@@ -56,6 +73,24 @@ BLAZEPOSE_FILES: dict[str, tuple[str, str]] = {
     ),
 }
 _LICENSE_MEMBER = f"mediapipe-{MEDIAPIPE_VERSION}.dist-info/LICENSE"
+
+POSE_NPM_VERSION = "0.5.1675469404"
+POSE_NPM_TARBALL = f"pose-{POSE_NPM_VERSION}.tgz"
+POSE_NPM_TARBALL_SHA256 = "8bb349a7b3a3ba699df23be804ddd3b3eab810b50b15406894be257859388a84"
+HEAVY_SUBDIR = "blazepose-heavy"
+# stored name -> (member of the npm tarball, sha256 of the member)
+HEAVY_FILES: dict[str, tuple[str, str]] = {
+    "pose_landmark_heavy.tflite": (
+        "package/pose_landmark_heavy.tflite",
+        "59e42d71bcd44cbdbabc419f0ff76686595fd265419566bd4009ef703ea8e1fe",
+    ),
+}
+_NPM_JSON = f"https://registry.npmjs.org/@mediapipe/pose/{POSE_NPM_VERSION}"
+# Which landmark model a run uses (BlazePoseConfig.landmark_model) -> (subdir, stored name).
+LANDMARK_MODELS: dict[str, tuple[str, str]] = {
+    "full": (SUBDIR, "pose_landmark_full.tflite"),
+    "heavy": (HEAVY_SUBDIR, "pose_landmark_heavy.tflite"),
+}
 _PYPI_JSON = (
     f"https://pypi.org/pypi/mediapipe/{MEDIAPIPE_VERSION}/json",
     "https://pypi.org/pypi/mediapipe/json",
@@ -68,11 +103,19 @@ Licence: Apache License 2.0; the wheel's LICENSE file is kept beside this file a
 Model card: "BlazePose GHUM 3D" (MediaPipe). Members:
 {members}
 """
+_HEAVY_SOURCE = """\
+BlazePose 'heavy' pose landmark model by Google, extracted by multiply from the npm package
+@mediapipe/pose@{version} (tarball {tarball}, sha256 {sha}).
+Licence: Apache License 2.0 (the package's package.json, kept beside this file, says
+"license": "{licence}"; the same licence text is stored with the 'blazepose' asset).
+Member:
+{members}
+"""
 
 
 @dataclass(frozen=True)
 class BlazePoseModels:
-    """Paths of the two stored BlazePose models."""
+    """Paths of the stored BlazePose detector and the chosen landmark model."""
 
     detector: Path
     landmark: Path
@@ -81,6 +124,11 @@ class BlazePoseModels:
 def blazepose_dir(asset_dir: Path | None = None) -> Path:
     """``<asset_dir>/blazepose`` (default asset dir: ``$MULTIPLY_HOME/assets``)."""
     return Path(asset_dir or default_asset_dir()) / SUBDIR
+
+
+def heavy_dir(asset_dir: Path | None = None) -> Path:
+    """``<asset_dir>/blazepose-heavy``: the heavy landmark model from npm."""
+    return Path(asset_dir or default_asset_dir()) / HEAVY_SUBDIR
 
 
 def _sha256_bytes(data: bytes) -> str:
@@ -94,14 +142,24 @@ def _valid(directory: Path) -> bool:
     return all(sha256_file(directory / n) == sha for n, (_, sha) in BLAZEPOSE_FILES.items())
 
 
-def model_paths(asset_dir: Path | None = None, *, verify: bool = False) -> BlazePoseModels:
-    """The stored models; ``missing_asset`` if absent (or, with ``verify``, damaged)."""
+def _heavy_valid(directory: Path) -> bool:
+    return all((directory / n).is_file() and sha256_file(directory / n) == sha for n, (_, sha) in HEAVY_FILES.items())
+
+
+def model_paths(asset_dir: Path | None = None, *, landmark: str = "heavy", verify: bool = False) -> BlazePoseModels:
+    """The stored detector and ``landmark`` model (``full`` or ``heavy``); ``missing_asset`` if
+    absent (or, with ``verify``, damaged), ``invalid_options`` for another model name."""
+    if landmark not in LANDMARK_MODELS:
+        raise MultiplyError("invalid_options", f"unknown landmark model {landmark!r}; use one of {sorted(LANDMARK_MODELS)}")
+    base = Path(asset_dir or default_asset_dir())
     d = blazepose_dir(asset_dir)
-    det, lmk = d / "pose_detection.tflite", d / "pose_landmark_full.tflite"
+    subdir, name = LANDMARK_MODELS[landmark]
+    det, lmk = d / "pose_detection.tflite", base / subdir / name
     if not (det.is_file() and lmk.is_file()):
-        raise MultiplyError("missing_asset", f"BlazePose models not found in {d}; {_FETCH}")
-    if verify and not _valid(d):
-        raise MultiplyError("missing_asset", f"BlazePose models in {d} fail their sha256 check; {_FETCH}")
+        missing = ", ".join(str(p) for p in (det, lmk) if not p.is_file())
+        raise MultiplyError("missing_asset", f"BlazePose model files not found ({missing}); {_FETCH}")
+    if verify and not (_valid(d) and (landmark != "heavy" or _heavy_valid(base / subdir))):
+        raise MultiplyError("missing_asset", f"BlazePose models in {base} fail their sha256 check; {_FETCH}")
     return BlazePoseModels(det, lmk)
 
 
@@ -181,4 +239,67 @@ def fetch_blazepose(
         if digest != MEDIAPIPE_WHEEL_SHA256:
             raise ValueError(f"{path} has sha256 {digest}, expected {MEDIAPIPE_WHEEL_SHA256}")
         _extract(path, target, Path(tmp))
+    return target
+
+
+def _download_npm_json(dest: Path, timeout: float) -> Path:
+    """Find the tarball's URL in the npm registry's JSON and download it (nothing is run)."""
+    with urllib.request.urlopen(_NPM_JSON, timeout=timeout) as resp:
+        info = json.load(resp)
+    return download(info["dist"]["tarball"], dest / POSE_NPM_TARBALL, timeout)
+
+
+def _download_npm_pack(dest: Path, timeout: float) -> Path:
+    """``npm pack`` of the pinned version (npm's own registry settings; no install, no scripts)."""
+    cmd = ["npm", "pack", f"@mediapipe/pose@{POSE_NPM_VERSION}", "--pack-destination", str(dest), "--silent"]
+    subprocess.run(cmd, check=True, timeout=timeout, capture_output=True)
+    packed = dest / f"mediapipe-pose-{POSE_NPM_VERSION}.tgz"  # npm's name for a scoped package
+    if packed.is_file():
+        os.replace(packed, dest / POSE_NPM_TARBALL)
+    return dest / POSE_NPM_TARBALL
+
+
+def _extract_heavy(tarball: Path, target: Path, tmp: Path) -> None:
+    """Read only the pinned member (and package.json, the licence record) out of the tarball."""
+    staged: dict[str, Path] = {}
+    with tarfile.open(tarball, "r:gz") as tf:
+        for name, (member, sha) in HEAVY_FILES.items():
+            fh = tf.extractfile(member)
+            data = fh.read() if fh is not None else b""
+            if _sha256_bytes(data) != sha:
+                raise ValueError(f"{tarball}:{member} has sha256 {_sha256_bytes(data)}, expected {sha}")
+            staged[name] = tmp / name
+            staged[name].write_bytes(data)
+        fh = tf.extractfile("package/package.json")
+        package_json = fh.read() if fh is not None else b"{}"
+    licence = json.loads(package_json).get("license", "unknown")
+    target.mkdir(parents=True, exist_ok=True)
+    (target / "package.json").write_bytes(package_json)
+    members = "\n".join(f"  {m}  sha256 {s}" for m, s in HEAVY_FILES.values())
+    (target / "SOURCE.txt").write_text(_HEAVY_SOURCE.format(
+        version=POSE_NPM_VERSION, tarball=POSE_NPM_TARBALL, sha=POSE_NPM_TARBALL_SHA256, licence=licence, members=members))
+    for name, path in staged.items():
+        os.replace(path, target / name)
+
+
+def fetch_blazepose_heavy(
+    asset_dir: Path | None = None, *, tarball: Path | None = None, timeout: float = 300.0
+) -> Path:
+    """Download, verify and extract the heavy landmark model; return its directory.
+
+    As :func:`fetch_blazepose`: valid files are kept; ``tarball`` may name an already downloaded
+    copy of the pinned npm tarball (checked all the same); ``ConnectionError`` when the registry
+    cannot be reached, ``ValueError`` on a hash mismatch.
+    """
+    target = heavy_dir(asset_dir)
+    if _heavy_valid(target):
+        return target
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
+        path = Path(tarball) if tarball is not None else first_route(
+            Path(tmp), POSE_NPM_TARBALL, (_download_npm_json, _download_npm_pack), timeout)
+        digest = sha256_file(path)
+        if digest != POSE_NPM_TARBALL_SHA256:
+            raise ValueError(f"{path} has sha256 {digest}, expected {POSE_NPM_TARBALL_SHA256}")
+        _extract_heavy(path, target, Path(tmp))
     return target

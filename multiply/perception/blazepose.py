@@ -61,6 +61,12 @@ class BlazePoseConfig:
     max_people: int = 12  # stop searching a frame once this many people are found
     refine_heatmap: bool = True  # refine landmark positions with the heatmap
     threads: int | None = None  # LiteRT CPU threads (None: the runtime's default)
+    # BlazePose landmark model: "heavy" (npm @mediapipe/pose) or "full" (the mediapipe wheel's).
+    # Heavy found every half-visible person of the synthetic hugs (full: down to 38 % of one
+    # person's frames on the orbiting 2-person hug) and took the raw-video fit's MPJPE on the
+    # 2-person hug from 130 / 109 to 90 / 89 mm, at ~29 ms per crop against ~9 ms
+    # (docs/perception.md, *Landmark model*).
+    landmark_model: str = "heavy"
 
 
 @dataclass
@@ -175,7 +181,7 @@ class BlazePose:
 
     def __init__(self, assets_dir=None, config: BlazePoseConfig | None = None) -> None:
         self.config = config or BlazePoseConfig()
-        paths = model_paths(assets_dir)
+        paths = model_paths(assets_dir, landmark=self.config.landmark_model)
         self.detector = TFLiteModel(paths.detector, self.config.threads)
         self.landmarker = TFLiteModel(paths.landmark, self.config.threads)
         self.anchors = det.generate_anchors()

@@ -1,8 +1,9 @@
 """Shared fixtures: the BlazePose assets (fetched into the real cache on first use) and Anny.
 
-The asset fixture fetches the pinned mediapipe wheel from PyPI into ``$MULTIPLY_HOME/assets``
-(default ``~/.cache/multiply/assets``) when the models are absent; it skips only when they are
-absent *and* PyPI cannot be reached.
+The asset fixture fetches the pinned mediapipe wheel from PyPI and the pinned @mediapipe/pose
+tarball from npm (the heavy landmark model) into ``$MULTIPLY_HOME/assets`` (default
+``~/.cache/multiply/assets``) when the models are absent; it skips only when they are absent
+*and* the registry cannot be reached.
 """
 
 from __future__ import annotations
@@ -20,13 +21,18 @@ def blazepose_assets() -> Path:
     from multiply.perception import assets as pa
 
     asset_dir = default_asset_dir()
-    if not (pa.blazepose_dir(asset_dir) / "pose_landmark_full.tflite").is_file() and not _UNREACHABLE:
-        try:
-            pa.fetch_blazepose(asset_dir, timeout=180.0)
-        except ConnectionError as exc:
-            _UNREACHABLE.append(str(exc))
+    wanted = (
+        (pa.blazepose_dir(asset_dir) / "pose_landmark_full.tflite", pa.fetch_blazepose),
+        (pa.heavy_dir(asset_dir) / "pose_landmark_heavy.tflite", pa.fetch_blazepose_heavy),
+    )
+    for path, fetch in wanted:
+        if not path.is_file() and not _UNREACHABLE:
+            try:
+                fetch(asset_dir, timeout=180.0)
+            except ConnectionError as exc:
+                _UNREACHABLE.append(str(exc))
     if _UNREACHABLE:
-        pytest.skip(f"BlazePose models absent and PyPI unreachable: {_UNREACHABLE[0]}")
+        pytest.skip(f"BlazePose models absent and the registry unreachable: {_UNREACHABLE[0]}")
     return asset_dir
 
 
