@@ -14,7 +14,7 @@ number of people, decodes ``--frames`` frames at ``--side`` px, runs :func:`perc
 
 A script printing figures, not a test:
 
-    python benchmarks/bench_perception.py [--frames 32] [--side 512]
+    python benchmarks/bench_perception.py [--frames 32] [--side 512] [--landmark-model full|heavy]
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from multiply.body import load_body_model
-from multiply.perception.blazepose import BlazePose
+from multiply.perception.blazepose import BlazePose, BlazePoseConfig
 from multiply.perception.fitting import fit_bodies_detailed
 from multiply.perception.perceive import assemble, find_people, observations
 from multiply.perception.track_cli import camera_for
@@ -77,9 +77,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=32)
     parser.add_argument("--side", type=int, default=512)
+    parser.add_argument("--landmark-model", choices=("full", "heavy"), default="full", help="BlazePose landmark model")
     args = parser.parse_args()
     root = Path(os.environ.get("MULTIPLY_REAL_DATA", "/work/shared/data/videos"))
-    model, body = BlazePose(), load_body_model("anny")
+    model, body = BlazePose(config=BlazePoseConfig(landmark_model=args.landmark_model)), load_body_model("anny")
     print(f"{'video':26s} {'size':>8s} {'F':>3s} {'tracks':>7s} {'frag':>4s} {'switch':>6s} {'cover':>5s} "
           f"{'ms/frame':>8s} {'fit s':>6s} {'reproj px (mean/median)':>24s}")  # fmt: skip
     for name, expected in VIDEOS.items():

@@ -36,8 +36,10 @@ from scipy.optimize import linear_sum_assignment
 from multiply.body import load_body_model
 from multiply.evaluation.baseline import write_bodies
 from multiply.perception import camera_for, perceive
+from multiply.perception.blazepose import BlazePoseConfig
 from multiply.perception.fitting import FitConfig, fit_bodies_detailed
 from multiply.perception.keypoints import COCO_FROM_BLAZEPOSE
+from multiply.perception.perceive import PerceptionConfig
 from multiply.training.bodies import BodyInit
 from multiply.video.decode import decode
 
@@ -52,6 +54,7 @@ def main() -> None:
     ap.add_argument("--truth-keypoints", action="store_true",
                     help="fit the ground truth's exact COCO keypoints and 3D landmarks instead of perception's "
                          "(what the fit reaches when the detections are perfect: monocular scale only)")
+    ap.add_argument("--landmark-model", choices=("full", "heavy"), default="full", help="BlazePose landmark model")
     ap.add_argument("--write", type=Path, default=None,
                     help="also write each variant's fitted bodies under this directory as a reconstruction "
                          "(camera frame) for `multiply evaluate`, e.g. its depth_aligned V-IoU")
@@ -63,7 +66,8 @@ def main() -> None:
     truth = joints(body, BodyInit(*(torch.tensor(gt[k]).float() for k in ("shape", "pose", "translation")))) @ R.T + t
     frames = decode(args.scene / "video.mp4").frames
     P = truth.shape[1]
-    per = truth_perception(args.scene, R, t) if args.truth_keypoints else perceive(frames, P)
+    per = truth_perception(args.scene, R, t) if args.truth_keypoints else perceive(
+        frames, P, config=PerceptionConfig(blazepose=BlazePoseConfig(landmark_model=args.landmark_model)))
     camera = camera_for(frames.shape[1], frames.shape[2], args.focal)
     half = truth.shape[0] // 2
     centre = lambda J: J[:, :, TORSO].mean(2)  # noqa: E731

@@ -51,7 +51,7 @@ ASSETS: tuple[Asset, ...] = (
     Asset(
         "blazepose-heavy",
         f"npm @mediapipe/pose@{POSE_NPM_VERSION} (tarball, sha256 pinned; one .tflite member)",
-        "Apache-2.0 (Google MediaPipe BlazePose heavy landmark model; the perception default)",
+        "Apache-2.0 (Google MediaPipe BlazePose heavy landmark model; optional, BlazePoseConfig.landmark_model)",
         lambda d: heavy_dir(d) / "pose_landmark_heavy.tflite",
         lambda d: fetch_blazepose_heavy(d),
     ),

@@ -305,15 +305,13 @@ def _mask_prior(body, data, opts: ReconstructOptions) -> str | None:
         return None
     if data.mask_prior is not None:
         return "perception"
-    from multiply.perception.blazepose import BlazePose, BlazePoseConfig
+    from multiply.perception.blazepose import BlazePose
     from multiply.perception.mask_prior import mask_prior_from_bodies
     from multiply.rendering.raster import instance_masks, rasterize
     from multiply.training.bodies import BodyParams
 
     try:
-        # The full landmark model: the ablation rows were measured with it (perception's heavy
-        # default has not been measured for this prior, which only needs the person mask).
-        model = BlazePose(config=BlazePoseConfig(landmark_model="full"))
+        model = BlazePose()
     except MultiplyError as exc:  # the prior is optional: say so in the report and go on
         return f"none ({exc.message})"
     bodies = BodyParams(body, data.init).to(data.images.device)

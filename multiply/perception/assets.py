@@ -15,9 +15,10 @@ npm package ``@mediapipe/pose`` (same I/O as the full model; its ``pose_landmark
 is byte-identical to the wheel's): the pinned tarball (registry JSON, or ``npm pack`` as a
 fallback that honours npm's registry configuration) is checked by sha256 and only
 ``package/pose_landmark_heavy.tflite`` is read out of it, into ``<asset_dir>/blazepose-heavy/``.
-Measured on the synthetic hugs (docs/perception.md, *Landmark model*): every half-visible person
-found where the full model missed up to 62 % of one person's frames, and the raw-video body
-fit's MPJPE down by 20-40 mm, for about 20 ms more per crop on 2 CPU cores.
+It is an option, not the default (docs/perception.md, *Landmark model*): on the synthetic hugs
+it found every half-visible person where the full model lost one for most of a clip, but on
+the real clips it made a spurious track and cost 2-3x the time per frame, and the raw 3-person
+hug's reconstruction got worse in camera space.
 """
 
 from __future__ import annotations
@@ -146,7 +147,7 @@ def _heavy_valid(directory: Path) -> bool:
     return all((directory / n).is_file() and sha256_file(directory / n) == sha for n, (_, sha) in HEAVY_FILES.items())
 
 
-def model_paths(asset_dir: Path | None = None, *, landmark: str = "heavy", verify: bool = False) -> BlazePoseModels:
+def model_paths(asset_dir: Path | None = None, *, landmark: str = "full", verify: bool = False) -> BlazePoseModels:
     """The stored detector and ``landmark`` model (``full`` or ``heavy``); ``missing_asset`` if
     absent (or, with ``verify``, damaged), ``invalid_options`` for another model name."""
     if landmark not in LANDMARK_MODELS:

@@ -61,12 +61,12 @@ class BlazePoseConfig:
     max_people: int = 12  # stop searching a frame once this many people are found
     refine_heatmap: bool = True  # refine landmark positions with the heatmap
     threads: int | None = None  # LiteRT CPU threads (None: the runtime's default)
-    # BlazePose landmark model: "heavy" (npm @mediapipe/pose) or "full" (the mediapipe wheel's).
-    # Heavy found every half-visible person of the synthetic hugs (full: down to 38 % of one
-    # person's frames on the orbiting 2-person hug) and took the raw-video fit's MPJPE on the
-    # 2-person hug from 130 / 109 to 90 / 89 mm, at ~29 ms per crop against ~9 ms
-    # (docs/perception.md, *Landmark model*).
-    landmark_model: str = "heavy"
+    # BlazePose landmark model: "full" (the mediapipe wheel's) or "heavy" (npm @mediapipe/pose).
+    # Heavy found every half-visible person of the synthetic hugs (full: 38 % of one person's
+    # frames on the orbiting 2-person hug) and raised the raw 2-person hug's V-IoU 0.38 -> 0.46,
+    # but made a spurious track on a real clip, cost 2-3x the time per frame, and the raw
+    # 3-person hug fell 0.38 -> 0.23 in camera space (docs/perception.md, *Landmark model*).
+    landmark_model: str = "full"
 
 
 @dataclass

@@ -28,8 +28,8 @@ def test_fetched_files_match_their_pins(blazepose_assets: Path) -> None:
     assert pa.MEDIAPIPE_WHEEL_SHA256 in (d / "SOURCE.txt").read_text()
     models = pa.model_paths(blazepose_assets, verify=True)
     assert models.detector.name == "pose_detection.tflite"
-    assert models.landmark.name == "pose_landmark_heavy.tflite"  # the default
-    assert pa.model_paths(blazepose_assets, landmark="full", verify=True).landmark.name == "pose_landmark_full.tflite"
+    assert models.landmark.name == "pose_landmark_full.tflite"  # the default
+    assert pa.model_paths(blazepose_assets, landmark="heavy", verify=True).landmark.name == "pose_landmark_heavy.tflite"
     assert pa.fetch_blazepose(blazepose_assets) == d  # valid files are kept, nothing downloaded
 
 
@@ -73,9 +73,9 @@ def test_missing_heavy_model_alone_names_the_fetch_command(tmp_path: Path) -> No
     d.mkdir(parents=True)
     for name in pa.BLAZEPOSE_FILES:
         (d / name).write_bytes(b"x")
-    assert pa.model_paths(tmp_path, landmark="full").landmark.name == "pose_landmark_full.tflite"
+    assert pa.model_paths(tmp_path).landmark.name == "pose_landmark_full.tflite"
     with pytest.raises(MultiplyError) as err:
-        pa.model_paths(tmp_path)
+        pa.model_paths(tmp_path, landmark="heavy")
     assert err.value.code == "missing_asset" and "pose_landmark_heavy.tflite" in err.value.message
     assert "multiply assets fetch" in err.value.message
 
