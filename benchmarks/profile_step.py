@@ -1,12 +1,14 @@
 """Per-iteration time breakdown of one training step of the preview preset.
 
-    python benchmarks/profile_step.py SCENE_DIR [--steps 30] [--threads 1]
+    python benchmarks/profile_step.py SCENE_DIR [--steps 30] [--threads 1] [--train-shape]
 
 SCENE_DIR is a ``multiply synth`` output. Builds the preview scene from the ground truth
 (default init noise), then times the phases of ``Trainer.train_step`` for the joint stage:
 per-frame state (posing, nearest-vertex lookups), the coarse no-gradient surface search, the
 gradient pass (inverse skinning + fields), compositing + background, losses (incl. eikonal),
 backward, and the optimiser steps. Prints milliseconds per step and the share of each phase.
+As in a run after its body fit, the shape is frozen (``Preset.keep_fitted_shape``) unless
+``--train-shape`` is given.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ def main() -> int:
     ap.add_argument("scene", type=Path)
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--train-shape", action="store_true", help="optimise the body shape too")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -67,7 +70,7 @@ def main() -> int:
             start = time.perf_counter()
         t = time.perf_counter()
         frame = int(torch.randint(data.frames, (1,), generator=trainer.generator))
-        scene.bodies.requires_grad_(True)
+        scene.bodies.set_trainable(poses=True, shape=args.train_shape)
         batch = trainer.sampler.sample(frame, trainer.generator, trainer.device)
         state = scene.frame_state(frame)
         t = lap("frame state (posing, nearest lookups)", t)
@@ -97,7 +100,8 @@ def main() -> int:
         loss.backward()
         t = lap("backward", t)
         trainer.opt_fields.step()
-        trainer.opt_body.step()
+        if args.train_shape:
+            trainer.opt_body.step()
         trainer.opt_frames.step(torch.tensor([frame]))
         lap("optimiser steps", t)
     total = time.perf_counter() - start

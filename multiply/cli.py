@@ -13,6 +13,12 @@ from pathlib import Path
 
 from multiply.progress import MultiplyError, ProgressEvent
 
+# BlazePose landmark models (``multiply.perception.assets.LANDMARK_MODELS``, which imports torch
+# through its package: too slow for parsing a command line; a test keeps the two equal).
+LANDMARK_CHOICES = ("full", "heavy")
+LANDMARK_HELP = ("BlazePose landmark model for perception: full (default) or heavy (reads people in "
+                 "contact better, 2-3x slower; docs/perception.md)")
+
 
 def _synth(args: argparse.Namespace) -> int:
     from multiply.synthetic import synth
@@ -52,6 +58,7 @@ def _reconstruct(args: argparse.Namespace) -> int:
 
     opts = ReconstructOptions(
         preset=args.preset, people=args.people, focal=args.focal, segmenter=args.segmenter,
+        landmark_model=args.landmark_model,
         device=args.device, seed=args.seed, posed_meshes=args.posed_meshes,
         init_from=args.init_from, init_noise=args.init_noise, init_masks=args.init_masks, steps=args.steps,
         prompting=not args.no_prompting, alternation=not args.no_alternation, contact=not args.no_contact,
@@ -84,7 +91,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _track(args: argparse.Namespace) -> int:
     from multiply.perception import track
 
-    out = track(Path(args.video), Path(args.out), people=args.people, focal=args.focal)
+    out = track(Path(args.video), Path(args.out), people=args.people, focal=args.focal, landmark_model=args.landmark_model)
     print(f"wrote {out}")
     return 0
 
@@ -149,6 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--people", type=int, default=None)
     r.add_argument("--focal", type=float, default=None)
     r.add_argument("--segmenter", choices=["prompted", "sam-onnx"], default="prompted")
+    r.add_argument("--landmark-model", choices=LANDMARK_CHOICES, default="full", help=LANDMARK_HELP)
     r.add_argument("--init-from", default=None, help="take initial bodies from a synthetic ground truth")
     r.add_argument("--init-noise", type=float, default=1.0)
     r.add_argument("--init-masks", choices=["gt", "bodies"], default="gt",
@@ -178,6 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", required=True)
     t.add_argument("--people", type=int, default=None)
     t.add_argument("--focal", type=float, default=None)
+    t.add_argument("--landmark-model", choices=LANDMARK_CHOICES, default="full", help=LANDMARK_HELP)
     t.set_defaults(func=_track)
 
     a = sub.add_parser("assets", help="fetch or check the pinned model assets")

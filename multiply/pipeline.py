@@ -37,6 +37,9 @@ class ReconstructOptions:
     people: int | None = None
     focal: float | None = None
     segmenter: str = "prompted"
+    # BlazePose landmark model for perception (raw video): "full", or "heavy" (better on people
+    # in contact, 2-3x slower; docs/perception.md, *Landmark model*).
+    landmark_model: str = "full"
     device: str = "auto"
     seed: int = 0
     posed_meshes: bool = False
@@ -92,8 +95,11 @@ def reconstruct(
     """Reconstruct every person in ``video`` into ``out_dir``."""
     from multiply.presets import get_preset
 
+    from multiply.perception.perceive import perception_config
+
     opts = options or ReconstructOptions()
     preset = get_preset(opts.preset)
+    perception_config(opts.landmark_model)  # a bad name fails here, before decoding
     if opts.steps is not None:
         preset.trainer = dataclasses.replace(preset.trainer, steps=opts.steps, schedule=None)
     preset.trainer = dataclasses.replace(preset.trainer, seed=opts.seed)
@@ -136,9 +142,10 @@ def _initialise(decoded, opts: ReconstructOptions, max_side: int):
         return SceneData(images, gt.masks, gt.cameras, gt.init, decoded.indices, keypoints=gt.keypoints), gt.person_ids
     from multiply.body import load_body_model
     from multiply.perception import camera_for, fit_bodies, perceive
+    from multiply.perception.perceive import perception_config
 
     # Perception runs at the decoded (larger) size; the optimisation at the preset's size.
-    perception = perceive(decoded.frames, opts.people)
+    perception = perceive(decoded.frames, opts.people, config=perception_config(opts.landmark_model))
     focal = opts.focal * decoded.scale if opts.focal else None
     camera = camera_for(H, W, focal)
     init = fit_bodies(perception, camera, load_body_model("anny"))

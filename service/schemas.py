@@ -25,6 +25,9 @@ class JobOptions(BaseModel):
     people: int | None = Field(None, ge=1, le=16, description="Number of people; None: detect.")
     focal: float | None = Field(None, gt=0, lt=1e5, description="Focal length in pixels.")
     segmenter: Literal["prompted", "sam-onnx"] = Field("prompted", description="Segmenter.")
+    landmark_model: Literal["full", "heavy"] = Field(
+        "full", description="BlazePose landmark model for perception (heavy: people in contact, 2-3x slower)."
+    )
     device: Literal["auto", "cpu", "cuda"] = Field(
         "auto", description="Compute device; cuda routes the job to the GPU queue."
     )

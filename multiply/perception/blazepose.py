@@ -63,7 +63,7 @@ class BlazePoseConfig:
     threads: int | None = None  # LiteRT CPU threads (None: the runtime's default)
     # BlazePose landmark model: "full" (the mediapipe wheel's) or "heavy" (npm @mediapipe/pose).
     # Heavy found every half-visible person of the synthetic hugs (full: 38 % of one person's
-    # frames on the orbiting 2-person hug) and raised the raw 2-person hug's V-IoU 0.38 -> 0.46,
+    # frames on the orbiting 2-person hug, 100 % since ContactConfig.trust_plain) and raised the raw 2-person hug's V-IoU 0.38 -> 0.46,
     # but made a spurious track on a real clip, cost 2-3x the time per frame, and the raw
     # 3-person hug fell 0.38 -> 0.23 in camera space (docs/perception.md, *Landmark model*).
     landmark_model: str = "full"

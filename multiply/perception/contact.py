@@ -56,10 +56,17 @@ class ContactConfig:
     # overlap in the image, so their skeletons can agree closely: at the plain search's 0.5
     # the orbiting hug lost a person in 9 of 32 frames.
     same_reading: float = 0.9
-    # A group is read again only when the plain search did not find each member as themselves:
-    # a plain pose this similar (keypoint similarity) to the member's last pose. Consecutive
-    # frames of one person at 10 fps score about 0.9; a skeleton read across two people less.
+    # A reading this similar (keypoint similarity) to a member's last pose is still that member
+    # (used to accept a retried reading). Consecutive frames of one person at 10 fps score
+    # about 0.9; a skeleton read across two people less.
     still_same: float = 0.7
+    # A group is read again unless the plain search found each member as themselves: a plain
+    # pose at least this similar to the member's last pose. At 0.7 (``still_same``) the plain
+    # readings of the orbiting 2-person hug drifted into two chimeras over frames 7-10 while
+    # each stayed 0.74-0.96 like its own last reading, and the pair then merged into one
+    # (one person found in 38 % of the frames); at 0.85 each is read in isolation from the
+    # first frame a reading slips. Sweep in docs/perception.md (*People in contact*).
+    trust_plain: float = 0.85
     hold: int = 3  # frames a member whose isolated reading failed is still painted over for the others
     # A member the landmark model does not see on its last ROI is read again on that ROI scaled
     # by these factors; the best-scored reading that is still like the member's last pose
@@ -209,7 +216,7 @@ def read_in_contact(image: np.ndarray, model: BlazePose, previous: list[Pose], f
         region = _grown(np.concatenate([np.min([previous[i].box()[:2] for i in group], 0),
                                         np.max([previous[i].box()[2:] for i in group], 0)]), cfg.box_margin)
         inside = [p for p in keep if np.all(_centre(p) >= region[:2]) and np.all(_centre(p) <= region[2:])]
-        if _each_found(group, previous, inside, cfg.still_same):
+        if _each_found(group, previous, inside, cfg.trust_plain):
             continue  # the plain search read everyone in the group as themselves: keep it
         if masks is None:
             raw = [p.mask(H, W) for p in previous]

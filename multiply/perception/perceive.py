@@ -97,6 +97,16 @@ def appearance(image: np.ndarray, mask: np.ndarray, box: np.ndarray) -> np.ndarr
     return hist / max(hist.sum(), 1e-12)
 
 
+def perception_config(landmark_model: str = "full") -> PerceptionConfig:
+    """The default settings with the named BlazePose landmark model; ``invalid_options`` for
+    a name that is not one (checked before any video is decoded)."""
+    from multiply.perception.assets import LANDMARK_MODELS
+
+    if landmark_model not in LANDMARK_MODELS:
+        raise MultiplyError("invalid_options", f"unknown landmark model {landmark_model!r}; use one of {sorted(LANDMARK_MODELS)}")
+    return PerceptionConfig(blazepose=BlazePoseConfig(landmark_model=landmark_model))
+
+
 def find_people(frames: np.ndarray, model: BlazePose, track_rois: bool = True,
                 contact: ContactConfig | None = None) -> list[list[Pose]]:
     """BlazePose on every frame, seeding each frame with the previous frame's ROIs; people

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from multiply.perception.fitting import fit_bodies_detailed
-from multiply.perception.perceive import perceive
+from multiply.perception.perceive import perceive, perception_config
 from multiply.rendering.camera import Camera
 from multiply.video.decode import decode
 
@@ -29,20 +29,23 @@ def camera_for(height: int, width: int, focal: float | None = None) -> Camera:
 
 
 def track(video: Path, out: Path, people: int | None = None, focal: float | None = None,
-          max_frames: int = 64, max_side: int = 512, assets_dir=None, body=None) -> Path:
+          max_frames: int = 64, max_side: int = 512, assets_dir=None, body=None,
+          landmark_model: str = "full") -> Path:
     """Run perception and the initial body fit on ``video``; returns the ``tracks.json`` path.
 
-    ``focal`` is in pixels of the source video (it is scaled with the decoded frames).
+    ``focal`` is in pixels of the source video (it is scaled with the decoded frames);
+    ``landmark_model`` names BlazePose's landmark model (``full`` or ``heavy``).
     """
     from multiply.body import load_body_model
 
+    config = perception_config(landmark_model)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     decoded = decode(Path(video), max_frames, max_side)
     H, W = decoded.frames.shape[1:3]
     t1 = time.perf_counter()
-    perception = perceive(decoded.frames, people, assets_dir)
+    perception = perceive(decoded.frames, people, assets_dir, config=config)
     t2 = time.perf_counter()
     camera = camera_for(H, W, focal * decoded.scale if focal else None)
     fit = fit_bodies_detailed(perception, camera, body if body is not None else load_body_model("anny"))
@@ -50,6 +53,7 @@ def track(video: Path, out: Path, people: int | None = None, focal: float | None
     data = perception.to_json()
     data["source_frames"] = [int(i) for i in decoded.indices]
     data["scale"] = float(decoded.scale)
+    data["landmark_model"] = landmark_model
     data["camera"] = camera.to_dict()
     data["reprojection_px"] = float(np.nanmean(fit.reprojection_px))
     data["timings_s"] = {"decode": t1 - t0, "perception": t2 - t1, "fit": t3 - t2}

@@ -50,6 +50,7 @@ class BodyParams(nn.Module):
         self.register_buffer("init_shape", init.shape.float().clone())
         self.register_buffer("init_pose", init.pose.float().clone())
         self.register_buffer("init_translation", init.translation.float().clone())
+        self._canonical: tuple[tuple, BodyOutput] | None = None  # (shape's key, body) when shape is frozen
 
     @property
     def frames(self) -> int:
@@ -70,8 +71,26 @@ class BodyParams(nn.Module):
         return self.body.forward(shape, self.pose.reshape(F * P, -1, 3), self.translation.reshape(F * P, 3))
 
     def canonical(self) -> BodyOutput:
-        """The P bodies in the canonical pose (depends on shape only)."""
-        return canonical_body(self.body, self.shape)
+        """The P bodies in the canonical pose (depends on shape only).
+
+        While the shape takes no gradient (the rendering stages after a body fit keep it) the
+        result is computed once and reused until the shape's values change (an optimiser step,
+        a loaded checkpoint or a move to another device gives it a new version or storage).
+        """
+        if self.shape.requires_grad and torch.is_grad_enabled():
+            return canonical_body(self.body, self.shape)
+        key = (self.shape.data_ptr(), self.shape._version, self.shape.device)
+        if self._canonical is None or self._canonical[0] != key:
+            with torch.no_grad():
+                self._canonical = (key, canonical_body(self.body, self.shape))
+        return self._canonical[1]
+
+    def set_trainable(self, poses: bool, shape: bool) -> None:
+        """Which parameters take gradients: per-frame pose and translation, and the shape.
+        A frozen shape builds no autograd graph through the body model's shape blend."""
+        self.pose.requires_grad_(poses)
+        self.translation.requires_grad_(poses)
+        self.shape.requires_grad_(shape)
 
     def canonical_to_posed_all(self, posed: BodyOutput | None = None) -> Tensor:
         """[F, P, J, 4, 4] transforms taking each person's canonical points to every frame.

@@ -129,7 +129,7 @@ class Trainer:
         """One optimisation step on one frame; returns the loss terms."""
         weights = self.config.weights.with_overrides(stage.weights)
         frame = int(torch.randint(self.data.frames, (1,), generator=self.generator))
-        self.scene.bodies.requires_grad_(stage.poses or stage.shape)
+        self.scene.bodies.set_trainable(stage.poses, stage.shape)
         if stage.mode == "contact":
             from multiply.training.contact import contact_terms
 

@@ -60,3 +60,32 @@ def test_track_writes_the_contract(two_people: Path, tmp_path: Path, blazepose_a
         assert z["translation"].shape == (4, 2, 3) and np.allclose(z["K"][0, 0], 256.0)
         assert np.nanmean(z["reprojection_px"]) < 10.0
         assert (z["translation"][..., 2] > 0.5).all()  # in front of the camera
+
+
+def test_track_runs_the_named_landmark_model(two_people: Path, tmp_path: Path, blazepose_assets, anny) -> None:
+    """``landmark_model`` reaches BlazePose: the heavy model (a different network) reads the same
+    two people, to keypoints that differ from the full model's; a name that is no model is an
+    option error raised before anything is written."""
+    from multiply.perception import track
+
+    paths = {m: track(two_people / "video.mp4", tmp_path / m, people=2, assets_dir=blazepose_assets, body=anny,
+                      landmark_model=m) for m in ("full", "heavy")}
+    data = {m: json.loads(p.read_text()) for m, p in paths.items()}
+    assert data["heavy"]["landmark_model"] == "heavy" and data["full"]["landmark_model"] == "full"
+    assert len(data["heavy"]["people"]) == 2
+    kp = {m: np.array([p["keypoints"] for p in sorted(d["people"], key=lambda p: p["boxes"][0][0])]) for m, d in data.items()}
+    gap = np.abs(kp["heavy"][..., :2] - kp["full"][..., :2])
+    assert 0.0 < np.median(gap) < 5.0  # another model, reading the same people
+    with pytest.raises(MultiplyError) as err:
+        track(two_people / "video.mp4", tmp_path / "bad", landmark_model="huge", assets_dir=blazepose_assets, body=anny)
+    assert err.value.code == "invalid_options" and "huge" in err.value.message and "heavy" in err.value.message
+    assert not (tmp_path / "bad").exists()
+
+
+def test_landmark_choices_of_the_command_line_are_the_models() -> None:
+    from multiply.cli import LANDMARK_CHOICES
+    from multiply.perception.assets import LANDMARK_MODELS
+    from service.schemas import JobOptions
+
+    assert set(LANDMARK_CHOICES) == set(LANDMARK_MODELS)
+    assert set(JobOptions.model_fields["landmark_model"].annotation.__args__) == set(LANDMARK_MODELS)

@@ -100,6 +100,7 @@ def test_oversize_stream_is_cut_mid_body(server: Server, client: httpx.Client) -
         ('{"people": 0}', "people"),
         ('{"focal": -3}', "focal"),
         ('{"device": "tpu"}', "device"),
+        ('{"landmark_model": "huge"}', "landmark_model"),
         ('{"init_from": "/etc"}', "init_from"),
         ('{"preset": "preview", "steps": 0}', "steps"),
         ('{"preset": "preview", "colour": "red"}', "colour"),

@@ -257,3 +257,29 @@ def test_export_writes_albedo_and_per_frame_shaded_colours(data, body, tmp_path)
         assert z["colors"].shape == person.shaded.shape and np.array_equal(z["albedo"], person.colors)
     mesh = load_reconstruction_record(tmp_path).meshes[0]
     assert np.array_equal(mesh.colors_at(1), person.shaded[1])
+
+
+def test_a_frozen_shape_is_posed_once_and_follows_its_updates(body):
+    """``BodyParams.canonical`` reuses the canonical bodies while the shape takes no gradient,
+    recomputes them when the shape's values change, and keeps the autograd path when the shape
+    is being optimised."""
+    from multiply.body.base import canonical_body
+    from multiply.training.bodies import BodyParams
+
+    init = BodyInit(body.default_shape().expand(2, -1).clone(), torch.zeros(3, 2, 21, 3), torch.zeros(3, 2, 3))
+    bodies = BodyParams(body, init)
+    bodies.set_trainable(poses=True, shape=False)
+    assert bodies.pose.requires_grad and bodies.translation.requires_grad and not bodies.shape.requires_grad
+    first = bodies.canonical()
+    assert bodies.canonical() is first and first.vertices.grad_fn is None
+    with torch.no_grad():
+        bodies.shape[1, 0] += 0.2  # what an optimiser step does: in place
+    moved = bodies.canonical()
+    assert moved is not first
+    assert torch.allclose(moved.vertices, canonical_body(body, bodies.shape.detach()).vertices)
+    assert torch.equal(moved.vertices[0], first.vertices[0]) and not torch.allclose(moved.vertices[1], first.vertices[1])
+    bodies.set_trainable(poses=True, shape=True)
+    grad = bodies.canonical()
+    assert grad is not moved and grad.vertices.requires_grad
+    grad.vertices.sum().backward()
+    assert bodies.shape.grad is not None and bodies.shape.grad.abs().sum() > 0
