@@ -93,9 +93,8 @@ def reconstruct(
     progress: ProgressCallback | None = None, cancel: CancelToken | None = None,
 ) -> Reconstruction:
     """Reconstruct every person in ``video`` into ``out_dir``."""
-    from multiply.presets import get_preset
-
     from multiply.perception.perceive import perception_config
+    from multiply.presets import get_preset
 
     opts = options or ReconstructOptions()
     preset = get_preset(opts.preset)

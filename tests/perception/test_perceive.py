@@ -89,3 +89,12 @@ def test_landmark_choices_of_the_command_line_are_the_models() -> None:
 
     assert set(LANDMARK_CHOICES) == set(LANDMARK_MODELS)
     assert set(JobOptions.model_fields["landmark_model"].annotation.__args__) == set(LANDMARK_MODELS)
+
+
+def test_reconstruct_refuses_an_unknown_landmark_model_before_reading_the_video(tmp_path: Path) -> None:
+    from multiply.pipeline import ReconstructOptions, reconstruct
+
+    with pytest.raises(MultiplyError) as err:
+        reconstruct(tmp_path / "missing.mp4", tmp_path / "out", ReconstructOptions(landmark_model="huge"))
+    assert err.value.code == "invalid_options" and "huge" in err.value.message
+    assert not (tmp_path / "out").exists()
