@@ -9,6 +9,7 @@ number of people, decodes ``--frames`` frames at ``--side`` px, runs :func:`perc
   height between consecutive sightings while its colour histogram drops below 0.8 similarity
   to the track's own mean (there is no ground truth for these clips);
 * coverage: fraction of (frame, expected person) slots observed;
+* flips: readings mirrored back by :func:`multiply.perception.flips.undo_flips`;
 * per-frame perception time, fit time, and the fitted bodies' mean / median reprojection error
   over the confident keypoints (pixels at the decoded size).
 
@@ -29,6 +30,7 @@ import numpy as np
 from multiply.body import load_body_model
 from multiply.perception.blazepose import BlazePose, BlazePoseConfig
 from multiply.perception.fitting import fit_bodies_detailed
+from multiply.perception.flips import undo_flips
 from multiply.perception.perceive import assemble, find_people, observations
 from multiply.perception.track_cli import camera_for
 from multiply.perception.tracking import TrackerConfig, associate, similarity, track_people
@@ -59,6 +61,7 @@ def run(path: Path, expected: int, frames: int, side: int, model: BlazePose, bod
     obs = observations(decoded.frames, poses)
     fragments = len(associate(obs, TrackerConfig()))
     tracks = track_people(obs)
+    flips = len(undo_flips(tracks))  # as perceive does
     t1 = time.perf_counter()
     per = assemble(tracks, F, H, W)
     t2 = time.perf_counter()
@@ -67,7 +70,7 @@ def run(path: Path, expected: int, frames: int, side: int, model: BlazePose, bod
     coverage = min(per.observed.sum(0).sum(), F * expected) / (F * expected)
     return {
         "video": path.name, "size": f"{W}x{H}", "frames": F, "tracks": len(tracks), "expected": expected,
-        "fragments": fragments, "switches": suspected_switches(tracks), "coverage": coverage,
+        "fragments": fragments, "switches": suspected_switches(tracks), "coverage": coverage, "flips": flips,
         "ms_per_frame": 1000 * (t1 - t0 + t2 - t1) / F, "fit_s": t3 - t2,
         "reproj_mean": float(np.nanmean(fit.reprojection_px)), "reproj_median": float(np.nanmedian(fit.reprojection_px)),
     }  # fmt: skip
@@ -81,7 +84,7 @@ def main() -> None:
     args = parser.parse_args()
     root = Path(os.environ.get("MULTIPLY_REAL_DATA", "/work/shared/data/videos"))
     model, body = BlazePose(config=BlazePoseConfig(landmark_model=args.landmark_model)), load_body_model("anny")
-    print(f"{'video':26s} {'size':>8s} {'F':>3s} {'tracks':>7s} {'frag':>4s} {'switch':>6s} {'cover':>5s} "
+    print(f"{'video':26s} {'size':>8s} {'F':>3s} {'tracks':>7s} {'frag':>4s} {'switch':>6s} {'cover':>5s} {'flips':>5s} "
           f"{'ms/frame':>8s} {'fit s':>6s} {'reproj px (mean/median)':>24s}")  # fmt: skip
     for name, expected in VIDEOS.items():
         if not (root / name).is_file():
@@ -89,7 +92,7 @@ def main() -> None:
             continue
         r = run(root / name, expected, args.frames, args.side, model, body)
         print(f"{r['video']:26s} {r['size']:>8s} {r['frames']:3d} {r['tracks']:>3d}/{r['expected']:<3d} "
-              f"{r['fragments']:4d} {r['switches']:6d} {r['coverage']:5.2f} {r['ms_per_frame']:8.0f} "
+              f"{r['fragments']:4d} {r['switches']:6d} {r['coverage']:5.2f} {r['flips']:5d} {r['ms_per_frame']:8.0f} "
               f"{r['fit_s']:6.1f} {r['reproj_mean']:11.1f} / {r['reproj_median']:.1f}")  # fmt: skip
 
 

@@ -17,6 +17,7 @@ import numpy as np
 
 from multiply.perception.blazepose import BlazePose, BlazePoseConfig, Pose
 from multiply.perception.contact import ContactConfig, read_in_contact
+from multiply.perception.flips import FlipConfig, undo_flips
 from multiply.perception.keypoints import blazepose_to_coco
 from multiply.perception.skeleton import split_masks
 from multiply.perception.tracking import (
@@ -39,6 +40,7 @@ class PerceptionConfig:
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     track_rois: bool = True  # add ROIs from the previous frame's landmarks (tracking mode)
     contact: ContactConfig = field(default_factory=ContactConfig)  # people in contact read one at a time
+    flips: FlipConfig = field(default_factory=FlipConfig)  # left-right mirrored readings undone per track
 
 
 @dataclass
@@ -191,4 +193,5 @@ def perceive(frames: np.ndarray, people: int | None = None, assets_dir=None,
     tracks = track_people(observations(frames, poses), people, cfg.tracker)
     if not tracks:
         raise MultiplyError("no_people_found", f"no person was found in the {len(frames)} frames of the video")
+    undo_flips(tracks, cfg.flips)
     return assemble(tracks, len(frames), frames.shape[1], frames.shape[2])
