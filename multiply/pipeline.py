@@ -16,6 +16,7 @@ import resource
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -24,6 +25,9 @@ import torch
 from multiply.progress import CancelToken, MultiplyError, ProgressCallback, ProgressEvent
 from multiply.rendering.camera import Camera
 from multiply.video.decode import decode
+
+if TYPE_CHECKING:
+    from multiply.perception.perceive import PerceptionConfig
 
 PERCEPTION_SIDE = 512  # px: BlazePose misses small people at the preview's 256 px
 STAGE_SPAN = {"decode": (0.0, 0.02), "init": (0.02, 0.08), "optimise": (0.08, 0.92), "export": (0.92, 1.0)}
@@ -98,7 +102,7 @@ def reconstruct(
 
     opts = options or ReconstructOptions()
     preset = get_preset(opts.preset)
-    perception_config(opts.landmark_model)  # a bad name fails here, before decoding
+    perception = perception_config(opts.landmark_model)  # a bad name fails here, before decoding
     if opts.steps is not None:
         preset.trainer = dataclasses.replace(preset.trainer, steps=opts.steps, schedule=None)
     preset.trainer = dataclasses.replace(preset.trainer, seed=opts.seed)
@@ -123,13 +127,14 @@ def reconstruct(
 
     t0 = time.perf_counter()
     report("init", 0.0)
-    data, person_ids = _initialise(decoded, opts, preset.max_side)
+    data, person_ids = _initialise(decoded, opts, preset.max_side, perception)
     timings["init"] = time.perf_counter() - t0
     return _optimise_and_export(data, person_ids, preset, opts, device, out_dir, report, cancel, timings)
 
 
-def _initialise(decoded, opts: ReconstructOptions, max_side: int):
-    """Initial bodies, masks and cameras: from a ground truth, or from perception."""
+def _initialise(decoded, opts: ReconstructOptions, max_side: int, perception_cfg: PerceptionConfig):
+    """Initial bodies, masks and cameras: from a ground truth, or from perception (run with
+    ``perception_cfg``, built and checked before decoding)."""
     from multiply.training.data import SceneData
 
     images = torch.from_numpy(decoded.frames)
@@ -141,10 +146,9 @@ def _initialise(decoded, opts: ReconstructOptions, max_side: int):
         return SceneData(images, gt.masks, gt.cameras, gt.init, decoded.indices, keypoints=gt.keypoints), gt.person_ids
     from multiply.body import load_body_model
     from multiply.perception import camera_for, fit_bodies, perceive
-    from multiply.perception.perceive import perception_config
 
     # Perception runs at the decoded (larger) size; the optimisation at the preset's size.
-    perception = perceive(decoded.frames, opts.people, config=perception_config(opts.landmark_model))
+    perception = perceive(decoded.frames, opts.people, config=perception_cfg)
     focal = opts.focal * decoded.scale if opts.focal else None
     camera = camera_for(H, W, focal)
     init = fit_bodies(perception, camera, load_body_model("anny"))
