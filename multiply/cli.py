@@ -16,6 +16,7 @@ from multiply.progress import MultiplyError, ProgressEvent
 # BlazePose landmark models (``multiply.perception.assets.LANDMARK_MODELS``, which imports torch
 # through its package: too slow for parsing a command line; a test keeps the two equal).
 LANDMARK_CHOICES = ("full", "heavy")
+PRECISION_CHOICES = ("fp32", "bf16")  # multiply.training.model.PRECISIONS (kept equal by a test)
 LANDMARK_HELP = ("BlazePose landmark model for perception: full (default) or heavy (reads people in "
                  "contact better, 2-3x slower; docs/perception.md)")
 
@@ -58,7 +59,7 @@ def _reconstruct(args: argparse.Namespace) -> int:
 
     opts = ReconstructOptions(
         preset=args.preset, people=args.people, focal=args.focal, segmenter=args.segmenter,
-        landmark_model=args.landmark_model,
+        landmark_model=args.landmark_model, precision=args.precision,
         device=args.device, seed=args.seed, posed_meshes=args.posed_meshes,
         init_from=args.init_from, init_noise=args.init_noise, init_masks=args.init_masks, steps=args.steps,
         prompting=not args.no_prompting, alternation=not args.no_alternation, contact=not args.no_contact,
@@ -153,6 +154,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True)
     r.add_argument("--preset", choices=["preview", "standard", "quality"], default="preview")
     r.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
+    r.add_argument("--precision", choices=PRECISION_CHOICES, default="fp32",
+                   help="field decoders' precision while training (bf16: GPU tensor cores; slower on most CPUs)")
     r.add_argument("--people", type=int, default=None)
     r.add_argument("--focal", type=float, default=None)
     r.add_argument("--segmenter", choices=["prompted", "sam-onnx"], default="prompted")

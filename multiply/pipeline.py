@@ -45,6 +45,9 @@ class ReconstructOptions:
     # in contact, 2-3x slower; docs/perception.md, *Landmark model*).
     landmark_model: str = "full"
     device: str = "auto"
+    # Field decoders' precision while training: "fp32", or "bf16" (GPU tensor cores;
+    # TrainerConfig.precision). Not yet timed on a GPU, so not the CUDA default.
+    precision: str = "fp32"
     seed: int = 0
     posed_meshes: bool = False
     init_from: str | None = None
@@ -105,7 +108,11 @@ def reconstruct(
     perception = perception_config(opts.landmark_model)  # a bad name fails here, before decoding
     if opts.steps is not None:
         preset.trainer = dataclasses.replace(preset.trainer, steps=opts.steps, schedule=None)
-    preset.trainer = dataclasses.replace(preset.trainer, seed=opts.seed)
+    from multiply.training.model import PRECISIONS
+
+    if opts.precision not in PRECISIONS:
+        raise MultiplyError("invalid_options", f"unknown precision {opts.precision!r}; use one of {', '.join(PRECISIONS)}")
+    preset.trainer = dataclasses.replace(preset.trainer, seed=opts.seed, precision=opts.precision)
     every = opts.checkpoint_every or int(os.environ.get("MULTIPLY_CHECKPOINT_EVERY", "0") or 0)
     if every:
         preset.trainer = dataclasses.replace(preset.trainer, checkpoint_every=max(1, every))

@@ -31,6 +31,9 @@ class JobOptions(BaseModel):
     device: Literal["auto", "cpu", "cuda"] = Field(
         "auto", description="Compute device; cuda routes the job to the GPU queue."
     )
+    precision: Literal["fp32", "bf16"] = Field(
+        "fp32", description="Field decoders' precision while training (bf16: GPU tensor cores)."
+    )
     seed: int = Field(0, ge=0, le=2**31 - 1, description="Random seed.")
     posed_meshes: bool = Field(False, description="Also export one posed mesh per frame.")
     steps: int | None = Field(

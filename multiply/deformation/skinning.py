@@ -106,16 +106,20 @@ class InverseSkinning:
 
 
 def forward_skin_points(
-    canonical_points: Tensor, canonical_vertices: Tensor, weights: Tensor, transforms: Tensor, k: int = 7
+    canonical_points: Tensor, canonical_vertices: Tensor, weights: Tensor, transforms: Tensor, k: int = 7,
+    per_batch: Tensor | None = None,
 ) -> Tensor:
     """Pose canonical points [N, 3] of one person by transforms [B, J, 4, 4] -> [B, N, 3].
 
     Weights are the inverse-distance average of the ``k`` nearest canonical body vertices, which
-    keeps clothing and hair attached smoothly.
+    keeps clothing and hair attached smoothly. ``per_batch`` [B, N, 3] poses slightly moved
+    copies of the points instead (pose-dependent corrections), skinned with the weights of
+    ``canonical_points``.
     """
     idx, dist = nearest_vertices(canonical_points, canonical_vertices, k=k)
     idx, dist = idx.to(canonical_points.device), dist.to(canonical_points.device)
     inv = 1.0 / dist.clamp_min(1e-4)
     w = (weights[idx] * (inv / inv.sum(1, keepdim=True))[..., None]).sum(1)  # [N, J]
     T = blend_transforms(w, transforms)  # [B, N, 3, 4]
-    return apply_affine(T, canonical_points.unsqueeze(0).expand(T.shape[0], -1, -1))
+    points = canonical_points.unsqueeze(0).expand(T.shape[0], -1, -1) if per_batch is None else per_batch
+    return apply_affine(T, points)

@@ -23,7 +23,7 @@ from multiply.export.marching import ExtractConfig, extract_sdf_grids, grid_to_m
 from multiply.export.writer import write_glb, write_png, write_scene_glb
 from multiply.rendering.raster import rasterize
 from multiply.training.data import RaySampler, SceneData
-from multiply.training.model import LayeredScene
+from multiply.training.model import LayeredScene, pad_batch
 
 
 @dataclass
@@ -48,7 +48,10 @@ def extract_people(scene: LayeredScene, cfg: ExtractConfig, person_ids: list[str
 
     With the scene's shading on, ``colors`` is the albedo and ``shaded`` the per-frame colours
     under the learned light, each vertex lit along the normal of its nearest body vertex (the
-    normal the vertex's samples were shaded with in training)."""
+    normal the vertex's samples were shaded with in training). With a per-frame appearance
+    latent, ``colors`` uses the mean latent and ``shaded`` each frame's own. With a pose code,
+    the canonical mesh is the code-0 (canonical pose) surface and each frame's copy is moved
+    onto that frame's surface before skinning (:func:`pose_corrected`)."""
     f = scene.fields
     grids = extract_sdf_grids(f.sdf, f.box_lower, f.box_upper, cfg).cpu().numpy()
     level = scene.surface_level()
@@ -63,33 +66,74 @@ def extract_people(scene: LayeredScene, cfg: ExtractConfig, person_ids: list[str
         body_normals = torch.stack([scene.body_normals(posed_bodies[:, p]) for p in range(bodies.persons)], 1)
     people = []
     device = scene.scene_centre.device
+    all_verts = [torch.from_numpy(np.asarray(m.vertices)).float().to(device).reshape(-1, 3) for m in meshes]
+    corrected = pose_corrected(scene, all_verts, level) if f.config.pose_dim else None
     for p, mesh in enumerate(meshes):
-        verts = torch.from_numpy(np.asarray(mesh.vertices)).float().to(device)
+        verts = all_verts[p]
         if len(verts) == 0:
             people.append(PersonMesh(person_ids[p], np.zeros((0, 3)), np.zeros((0, 3), int), np.zeros((0, 3), np.uint8), np.zeros((F, 0, 3))))
             continue
         colours = _colours(scene, verts, p)
+        per_frame = None if corrected is None else corrected[p]
         posed = forward_skin_points(
-            verts, canon.vertices[p], bodies.body.skinning_weights, transforms[:, p], k=scene.config.deformer.forward_k
+            verts, canon.vertices[p], bodies.body.skinning_weights, transforms[:, p], k=scene.config.deformer.forward_k,
+            per_batch=per_frame,
         )
         shaded = None
-        if body_normals is not None:
-            idx = nearest_vertices(verts, canon.vertices[p])[0][:, 0].to(device)
-            albedo = torch.from_numpy(colours).float().to(device) / 255.0
-            light = scene.shading(body_normals[:, p, idx])  # [F, V, 3]
-            shaded = ((albedo[None] * light).clamp(0, 1) * 255 + 0.5).to(torch.uint8).cpu().numpy()
+        if body_normals is not None or f.config.appearance_dim:
+            if f.config.appearance_dim:
+                albedo = torch.stack([torch.from_numpy(_colours(scene, verts, p, i)) for i in range(F)]).float().to(device) / 255.0
+            else:
+                albedo = (torch.from_numpy(colours).float().to(device) / 255.0)[None]
+            light = 1.0
+            if body_normals is not None:
+                idx = nearest_vertices(verts, canon.vertices[p])[0][:, 0].to(device)
+                light = scene.shading(body_normals[:, p, idx])  # [F, V, 3]
+            shaded = ((albedo * light).clamp(0, 1) * 255 + 0.5).to(torch.uint8).expand(F, -1, -1).cpu().numpy()
         people.append(PersonMesh(person_ids[p], verts.cpu().numpy(), np.asarray(mesh.faces), colours, posed.cpu().numpy(), shaded))
     return people
 
 
-def _colours(scene: LayeredScene, verts: torch.Tensor, person: int) -> np.ndarray:
-    """Colour field at a person's canonical vertices -> uint8 RGB."""
+def pose_corrected(
+    scene: LayeredScene, verts: list[torch.Tensor], level: float, iterations: int = 2, max_step: float = 0.02,
+    chunk: int = 32768,
+) -> list[torch.Tensor]:
+    """Each person's canonical vertices [V_p, 3] on the code-0 surface, moved onto every frame's
+    pose-conditioned surface -> [F, V_p, 3]: Newton steps along the SDF gradient,
+    ``x -= (sdf - level) g / |g|^2``, each at most ``max_step`` metres. Keeps the mesh's
+    topology (one face list for every frame), where re-extracting each frame would not. All
+    people are evaluated in one batched field call per chunk."""
+    f = scene.fields
+    n = [len(v) for v in verts]
+    out = [[] for _ in verts]
+    for i in range(scene.bodies.frames):
+        code = scene.pose_code(i)
+        for a in range(0, max(n, default=0), chunk):
+            x = pad_batch([v[a:a + chunk] for v in verts])  # [P, <= chunk, 3]
+            for _ in range(iterations):
+                s = (f.sdf(x, code) - level).clamp(-max_step, max_step)
+                g = f.sdf_gradient(x, code=code)
+                x = x - (s / g.pow(2).sum(-1).clamp_min(1e-6))[..., None] * g
+            for p in range(len(verts)):
+                out[p].append(x[p, : max(0, min(chunk, n[p] - a))])
+    return [_by_frame(rows, scene.bodies.frames) for rows in out]
+
+
+def _by_frame(rows: list[torch.Tensor], frames: int) -> torch.Tensor:
+    """Chunks appended frame-major (frame 0's chunks, then frame 1's...) -> [F, V, 3]."""
+    per = len(rows) // frames
+    return torch.stack([torch.cat(rows[i * per:(i + 1) * per]) for i in range(frames)])
+
+
+def _colours(scene: LayeredScene, verts: torch.Tensor, person: int, frame: int | None = None) -> np.ndarray:
+    """Colour field at a person's canonical vertices -> uint8 RGB (``frame`` selects the
+    appearance latent; None: the mean over frames)."""
     P = scene.fields.persons
     out = []
     for chunk in verts.split(65536):
         x = torch.zeros(P, len(chunk), 3, device=verts.device)
         x[person] = chunk
-        out.append(scene.fields(x).rgb[person])
+        out.append(scene.fields(x, frame).rgb[person])
     rgb = torch.cat(out).clamp(0, 1).cpu().numpy()
     return (rgb * 255 + 0.5).astype(np.uint8)
 

@@ -59,7 +59,13 @@ class BatchedMLP(nn.Module):
     """An MLP with independent weights per person, applied with one bmm per layer.
 
     ``skip`` re-injects the input at that hidden layer (the paper's MLP skips at layer 4).
+    ``compute_dtype`` (None: the parameters' dtype, float32) runs every layer but the last in
+    that dtype, e.g. ``torch.bfloat16`` for tensor cores; the last layer, whose output is an
+    SDF residual or a colour that small steps must move, stays in float32. Parameters and
+    gradients stay float32 (the casts are differentiable), so no loss scaling is needed.
     """
+
+    compute_dtype: torch.dtype | None = None
 
     def __init__(
         self,
@@ -91,11 +97,18 @@ class BatchedMLP(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         """x [P, N, in_dim] -> [P, N, out_dim]."""
-        h = x
+        low = self.compute_dtype
+        x_in = x if low is None else x.to(low)
+        h = x_in
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             if self.skip is not None and i == self.skip:
-                h = torch.cat([h, x], dim=-1)
+                h = torch.cat([h, x_in], dim=-1)
+            if low is not None:
+                if i == last:
+                    h = h.float()
+                else:
+                    w, b = w.to(low), b.to(low)
             h = torch.baddbmm(b, h, w)
             if i < last:
                 h = self.act(h)

@@ -37,7 +37,7 @@ def build_scene(
     pad = config.sampler.box_padding + 0.05
     lower = torch.stack([torch.tensor(m.bounds[0]).float() for m in meshes]) - pad
     upper = torch.stack([torch.tensor(m.bounds[1]).float() for m in meshes]) + pad
-    fields = PersonFields(config.fields, body_sdf, lower, upper, frames=data.frames)
+    fields = PersonFields(config.fields, body_sdf, lower, upper, frames=data.frames, joints=data.init.pose.shape[2])
     bodies = BodyParams(body, data.init)
     centre = data.init.translation.reshape(-1, 3).float().mean(0)
     cam_centres = data.cameras.center.reshape(-1, 3)

@@ -46,7 +46,7 @@ def contact_terms(scene: LayeredScene, data: SceneData, frame: int, generator: t
             x_c, ok = state.inverse(verts[p][idx], q)
             pts = torch.zeros(P, vertices, 3, device=x_c.device, dtype=x_c.dtype)
             pts = pts.index_copy(0, torch.tensor([q], device=x_c.device), x_c[None])
-            sdf = scene.fields.sdf(pts)[q]
+            sdf = scene.fields.sdf(pts, state.pose_code)[q]
             pen = pen + interpenetration(torch.where(ok, sdf - level, torch.ones_like(sdf)))
     b = scene.bodies
     return {

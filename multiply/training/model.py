@@ -9,6 +9,8 @@ with the other people's samples by depth and composited in front of the backgrou
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import torch
@@ -19,6 +21,7 @@ from multiply.deformation.nearest import NearestCache, NearestGridConfig
 from multiply.deformation.skinning import DeformerConfig, InverseSkinning
 from multiply.fields.background import BackgroundConfig, BackgroundField
 from multiply.fields.density import LaplaceDensity, silhouette_level
+from multiply.fields.encoding import BatchedMLP
 from multiply.fields.person import PersonFieldConfig, PersonFields
 from multiply.fields.shading import Shading, ShadingConfig
 from multiply.rendering.raster import vertex_normals
@@ -60,6 +63,9 @@ class SceneConfig:
     silhouette_radius: float | None = 0.05
 
 
+PRECISIONS: dict[str, torch.dtype | None] = {"fp32": None, "bf16": torch.bfloat16}
+
+
 @dataclass
 class FrameState:
     """Per-frame quantities shared by all rays of a step."""
@@ -71,6 +77,8 @@ class FrameState:
     box_axes: Tensor  # [P, 3, 3]
     box_half: Tensor  # [P, 3]
     normals: Tensor | None = None  # [P, V, 3] posed body vertex normals (world), for shading
+    frame: int | None = None  # the frame these are of (selects its appearance latent)
+    pose_code: Tensor | None = None  # [P, pose_dim] the fields' pose code (None: unconditioned)
 
 
 class LayeredScene(nn.Module):
@@ -101,6 +109,25 @@ class LayeredScene(nn.Module):
         r = self.config.silhouette_radius
         return silhouette_level(float(self.density.beta.detach()), r) if r else 0.0
 
+    @contextmanager
+    def decoder_precision(self, name: str) -> Iterator[None]:
+        """Run every field decoder (person SDF / colour, background) in ``name`` precision
+        inside the block: "fp32", or "bf16" (hidden layers in bfloat16, see
+        :class:`multiply.fields.encoding.BatchedMLP`). Only the decoders: skinning, ray
+        geometry, feature lookups and compositing need float32 (a bfloat16 point 2 m from the
+        origin is only good to 8 mm)."""
+        if name not in PRECISIONS:
+            raise ValueError(f"unknown precision {name!r}; use one of {', '.join(PRECISIONS)}")
+        mlps = [m for m in self.modules() if isinstance(m, BatchedMLP)]
+        saved = [m.compute_dtype for m in mlps]
+        for m in mlps:
+            m.compute_dtype = PRECISIONS[name]
+        try:
+            yield
+        finally:
+            for m, dtype in zip(mlps, saved, strict=True):
+                m.compute_dtype = dtype
+
     def frame_state(self, frame: int) -> FrameState:
         body = self.bodies.posed(frame)
         canon = self.bodies.canonical()
@@ -116,7 +143,17 @@ class LayeredScene(nn.Module):
             lo, hi = local.amin(1) - pad, local.amax(1) + pad
             centre = body.joints[:, 0] + torch.einsum("pij,pj->pi", axes, (lo + hi) / 2)
         normals = self.body_normals(body.vertices) if self.shading.enabled else None
-        return FrameState(body, canon, inverse, centre, axes, (hi - lo) / 2, normals)
+        return FrameState(body, canon, inverse, centre, axes, (hi - lo) / 2, normals, frame, self.pose_code(frame))
+
+    def pose_code(self, frame: int) -> Tensor | None:
+        """The fields' pose code [P, pose_dim] of one frame's bodies (None when unconditioned).
+
+        The pose enters detached: rendering moves a pose only through skinning, so the code
+        cannot explain a misplaced limb away as a pose-dependent change of shape."""
+        if not self.fields.config.pose_dim:
+            return None
+        canonical = self.bodies.body.canonical_pose().to(self.bodies.pose)
+        return self.fields.pose_code((self.bodies.pose[frame] - canonical).detach()[:, 1:])
 
     def body_normals(self, vertices: Tensor) -> Tensor:
         """Unit vertex normals [B, V, 3] of posed bodies [B, V, 3] (differentiable in the pose)."""
@@ -142,14 +179,14 @@ class LayeredScene(nn.Module):
             counts.append(rays)
             if shade:
                 normals.append(state.normals[p][idx])
-        padded = _pad(canon)
+        padded = pad_batch(canon)
         if colour:
-            out = self.fields(padded)
+            out = self.fields(padded, state.frame, state.pose_code)
             sdf_p, rgb_p = out.sdf, out.rgb
             if shade:
-                rgb_p = rgb_p * self.shading(_pad(normals))
+                rgb_p = rgb_p * self.shading(pad_batch(normals))
         else:
-            sdf_p, rgb_p = self.fields.sdf(padded), None
+            sdf_p, rgb_p = self.fields.sdf(padded, state.pose_code), None
         sdf = torch.full((R, P, S), 1.0, dtype=t.dtype, device=t.device)
         ok_all = torch.zeros((R, P, S), dtype=torch.bool, device=t.device)
         rgb = torch.zeros((R, P, S, 3), dtype=t.dtype, device=t.device) if colour else None
@@ -183,7 +220,7 @@ class LayeredScene(nn.Module):
         return composite(t, alpha, rgb, bg)
 
 
-def _pad(rows: list[Tensor]) -> Tensor:
+def pad_batch(rows: list[Tensor]) -> Tensor:
     """Per-person point lists [N_p, C] -> one zero-padded batch [P, max N_p (at least 1), C]."""
     n_max = max(1, max(len(x) for x in rows))
     out = rows[0].new_zeros(len(rows), n_max, rows[0].shape[-1])

@@ -43,6 +43,10 @@ class TrainerConfig:
     seed: int = 0
     weights: LossWeights = field(default_factory=LossWeights)
     schedule: Schedule | None = None  # None: default_schedule(steps)
+    # Field decoders' precision while training: "fp32", or "bf16" (hidden layers in bfloat16
+    # for GPU tensor cores; LayeredScene.decoder_precision). CPUs without bfloat16 units run
+    # it slower than fp32.
+    precision: str = "fp32"
 
 
 @dataclass
@@ -112,7 +116,8 @@ class Trainer:
             for hook in self.hooks:
                 hook(self.step, stage)
             t0 = time.perf_counter()
-            terms = self.train_step(stage)
+            with self.scene.decoder_precision(self.config.precision):  # hooks and exports stay fp32
+                terms = self.train_step(stage)
             self.stage_seconds[stage.name] = self.stage_seconds.get(stage.name, 0.0) + time.perf_counter() - t0
             self.step += 1
             if self.step % 10 == 0 or self.step == total:
@@ -167,13 +172,13 @@ class Trainer:
         P, V, _ = canon.shape
         idx = torch.randint(V, (self.config.eikonal_points,), generator=self.generator).to(canon.device)
         pts = canon[:, idx] + torch.randn(P, len(idx), 3, generator=self.generator).to(canon) * 0.03
-        terms["eikonal"] = losses.eikonal(scene.fields.sdf_gradient(pts))
+        terms["eikonal"] = losses.eikonal(scene.fields.sdf_gradient(pts, code=state.pose_code))
         if w.in_shape:
             grid = scene.fields.body_sdf
             u = torch.rand(P, len(idx), 3, generator=self.generator).to(canon)
             inside = grid.lower[:, None] + u * (grid.upper - grid.lower)[:, None]
             body_sdf = scene.fields.body_sdf(inside)
-            sdf = scene.fields.sdf(inside)
+            sdf = scene.fields.sdf(inside, state.pose_code)
             terms["in_shape"] = losses.in_shape(torch.where(body_sdf < -0.02, sdf, torch.zeros_like(sdf)))
         if w.tv:
             terms["tv"] = scene.fields.encoding.tv_loss()

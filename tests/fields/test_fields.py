@@ -92,6 +92,24 @@ def test_batched_mlp_matches_per_person_linear(activation, skip):
     assert mlp(x).abs().max() == 0
 
 
+@pytest.mark.parametrize("skip", [None, 1])
+def test_batched_mlp_in_bfloat16_keeps_float32_parameters_output_and_gradients(skip):
+    torch.manual_seed(0)
+    mlp = BatchedMLP(2, in_dim=6, hidden=32, layers=2, out_dim=3, skip=skip)
+    with torch.no_grad():
+        mlp.weights[-1].normal_(0, 0.2)
+    x = torch.randn(2, 50, 6)
+    ref = mlp(x)
+    (g_ref,) = torch.autograd.grad(ref.square().sum(), mlp.weights[0])
+    mlp.compute_dtype = torch.bfloat16
+    low = mlp(x)
+    (g_low,) = torch.autograd.grad(low.square().sum(), mlp.weights[0])
+    assert low.dtype == torch.float32 and g_low.dtype == torch.float32
+    assert (low - ref).abs().max() < 0.02 * ref.abs().max()  # bfloat16 keeps 8 bits
+    assert (low - ref).abs().max() > 0  # it really ran in bfloat16
+    assert (g_low - g_ref).norm() < 0.05 * g_ref.norm()
+
+
 @pytest.mark.parametrize("kind", ["triplane", "mlp"])
 def test_person_fields_start_at_the_body_sdf(kind):
     torch.manual_seed(0)
@@ -100,10 +118,54 @@ def test_person_fields_start_at_the_body_sdf(kind):
     fields = PersonFields(cfg, body, CENTRES - 0.5, CENTRES + 0.5, frames=3)
     x = _points(100)
     torch.testing.assert_close(fields.sdf(x), body(x), atol=0, rtol=0)
-    out = fields(x, frame=torch.full((2, 100), 2))
+    out = fields(x, frame=2)
     assert out.rgb.shape == (2, 100, 3) and (out.rgb >= 0).all() and (out.rgb <= 1).all()
     assert fields.appearance.shape == (3, 2)
     assert not any(p is fields.appearance for p in fields.field_parameters())
+
+
+def _decoders_random(fields: PersonFields) -> None:
+    """Give the zero-initialised last layers small random weights (a field part-way trained)."""
+    with torch.no_grad():
+        for mlp in (fields.geometry, fields.colour):
+            mlp.weights[-1].normal_(0, 0.1)
+
+
+@pytest.mark.parametrize("kind", ["triplane", "mlp"])
+def test_pose_code_conditions_the_sdf_and_is_zero_at_the_canonical_pose(kind):
+    torch.manual_seed(0)
+    cfg = PersonFieldConfig(kind=kind, resolution=16, channels=4, hidden=16, pose_dim=3)
+    fields = PersonFields(cfg, _sphere_grid(), CENTRES - 0.5, CENTRES + 0.5, joints=5)
+    x = _points(80)
+    torch.testing.assert_close(fields.sdf(x, fields.pose_code(torch.randn(2, 4, 3))), fields.sdf(x))  # last layer 0
+    _decoders_random(fields)
+    zero = fields.pose_code(torch.zeros(2, 4, 3))
+    assert zero.shape == (2, 3) and zero.abs().max() == 0
+    torch.testing.assert_close(fields.sdf(x, zero), fields.sdf(x))  # None is the canonical pose
+    bent = fields.pose_code(torch.full((2, 4, 3), 0.3))
+    assert (fields.sdf(x, bent) - fields.sdf(x)).abs().mean() > 1e-5  # 3e-4 (mlp) to 1e-2 (triplane)
+    fields(x, code=bent).rgb.sum().backward()  # the colour sees the geometry features
+    assert fields.pose_map.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="joint count"):
+        PersonFields(cfg, _sphere_grid(), CENTRES - 0.5, CENTRES + 0.5)
+
+
+def test_appearance_latent_is_per_frame_and_its_mean_by_default():
+    torch.manual_seed(0)
+    cfg = PersonFieldConfig(resolution=16, channels=4, hidden=16, appearance_dim=2)
+    fields = PersonFields(cfg, _sphere_grid(), CENTRES - 0.5, CENTRES + 0.5, frames=2)
+    _decoders_random(fields)
+    x = _points(60)
+    with torch.no_grad():
+        fields.appearance.copy_(torch.tensor([[1.0, -1.0], [3.0, 1.0]]))
+    a, b = fields(x, frame=0).rgb, fields(x, frame=1).rgb
+    assert (a - b).abs().mean() > 1e-3  # 6e-3
+    with torch.no_grad():
+        fields.appearance.copy_(torch.tensor([[2.0, 0.0], [2.0, 0.0]]))  # the mean of the two above
+    mean_latent = fields(x, frame=0).rgb
+    with torch.no_grad():
+        fields.appearance.copy_(torch.tensor([[1.0, -1.0], [3.0, 1.0]]))
+    torch.testing.assert_close(fields(x).rgb, mean_latent)
 
 
 def test_residual_is_bounded_by_its_scale():

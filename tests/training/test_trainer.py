@@ -259,6 +259,83 @@ def test_export_writes_albedo_and_per_frame_shaded_colours(data, body, tmp_path)
     assert np.array_equal(mesh.colors_at(1), person.shaded[1])
 
 
+def test_pose_code_and_appearance_latent_train_and_export_per_frame(data, body):
+    """With both conditionings on, training still fits the clip; each frame's exported mesh is
+    the canonical mesh moved onto that frame's pose-conditioned surface, then skinned, and
+    carries that frame's colours."""
+    import dataclasses
+
+    from multiply.deformation.skinning import forward_skin_points
+    from multiply.export.marching import ExtractConfig
+    from multiply.export.reconstruction import extract_people, pose_corrected
+
+    fields = dataclasses.replace(SCENE.fields, pose_dim=4, appearance_dim=2)
+    torch.manual_seed(0)
+    scene = build_scene(data, body, dataclasses.replace(SCENE, fields=fields), torch.device("cpu"), sdf_resolution=24)
+    before = _image_loss(scene, data)
+    pose_map = scene.fields.pose_map.detach().clone()
+    Trainer(scene, data, TRAIN, None).fit()
+    assert _image_loss(scene, data) < 0.6 * before
+    assert (scene.fields.pose_map - pose_map).abs().max() > 0  # the code's map is trained
+    latents = scene.fields.appearance.detach()
+    assert (latents[0] - latents[1]).abs().max() > 1e-3  # one latent per frame
+    codes = [scene.pose_code(f) for f in range(data.frames)]
+    assert codes[0].shape == (1, 4) and (codes[0] - codes[1]).abs().max() > 0  # frame 1 raises an arm
+
+    (person,) = extract_people(scene, ExtractConfig(coarse=16, fine=32), ["p0"])
+    level = scene.surface_level()
+    canonical = torch.from_numpy(person.canonical).float()
+    with torch.no_grad():
+        (corrected,) = pose_corrected(scene, [canonical], level)
+        (chunked,) = pose_corrected(scene, [canonical], level, chunk=97)  # chunks reassemble in order
+        torch.testing.assert_close(chunked, corrected)
+        for f in range(data.frames):
+            off = scene.fields.sdf(corrected[f][None], codes[f])[0] - level
+            plain = scene.fields.sdf(canonical[None], codes[f])[0] - level
+            assert off.abs().max() < 1e-4 + 0.1 * plain.abs().max(), (f, off.abs().max(), plain.abs().max())
+        b = scene.bodies
+        skin = (canonical, b.canonical().vertices[0], b.body.skinning_weights, b.canonical_to_posed_all()[:, 0])
+        posed = forward_skin_points(*skin, k=scene.config.deformer.forward_k, per_batch=corrected)
+    np.testing.assert_allclose(person.posed, posed.numpy(), atol=1e-5)
+    assert person.shaded is not None and (person.shaded[0] != person.shaded[1]).any()
+
+
+def test_bf16_decoders_train_the_clip_and_are_scoped_to_the_training_step(data, body):
+    """``precision="bf16"`` runs the decoders in bfloat16 during each training step only, and
+    still fits the clip; the scene's decoders are float32 again afterwards."""
+    import dataclasses
+
+    from multiply.fields.encoding import BatchedMLP
+
+    scene = _scene(data, body)
+    before = _image_loss(scene, data)
+    seen = []
+    trainer = Trainer(scene, data, dataclasses.replace(TRAIN, precision="bf16"), None)
+    trainer.hooks.append(lambda step, stage: seen.append(scene.background.decoder.compute_dtype))
+    step = trainer.train_step
+    trainer.train_step = lambda stage: (seen.append(scene.fields.geometry.compute_dtype), step(stage))[1]
+    trainer.fit()
+    assert _image_loss(scene, data) < 0.6 * before
+    assert set(seen[0::2]) == {None} and set(seen[1::2]) == {torch.bfloat16}  # hooks fp32, steps bf16
+    assert all(m.compute_dtype is None for m in scene.modules() if isinstance(m, BatchedMLP))
+    with pytest.raises(ValueError, match="unknown precision"), scene.decoder_precision("fp8"):
+        pass
+
+
+def test_precision_choices_of_the_command_line_and_api_are_the_trainers(tmp_path):
+    from multiply.cli import PRECISION_CHOICES
+    from multiply.pipeline import ReconstructOptions, reconstruct
+    from multiply.training.model import PRECISIONS
+    from service.schemas import JobOptions
+
+    assert set(PRECISION_CHOICES) == set(PRECISIONS)
+    assert set(JobOptions.model_fields["precision"].annotation.__args__) == set(PRECISIONS)
+    with pytest.raises(MultiplyError) as err:
+        reconstruct(tmp_path / "missing.mp4", tmp_path / "out", ReconstructOptions(precision="fp8"))
+    assert err.value.code == "invalid_options" and "bf16" in err.value.message
+    assert not (tmp_path / "out").exists()
+
+
 def test_a_frozen_shape_is_posed_once_and_follows_its_updates(body):
     """``BodyParams.canonical`` reuses the canonical bodies while the shape takes no gradient,
     recomputes them when the shape's values change, and keeps the autograd path when the shape
