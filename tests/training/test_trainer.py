@@ -323,6 +323,8 @@ def test_bf16_decoders_train_the_clip_and_are_scoped_to_the_training_step(data, 
 
 
 def test_precision_choices_of_the_command_line_and_api_are_the_trainers(tmp_path):
+    import dataclasses
+
     from multiply.cli import PRECISION_CHOICES
     from multiply.pipeline import ReconstructOptions, reconstruct
     from multiply.training.model import PRECISIONS
@@ -330,6 +332,8 @@ def test_precision_choices_of_the_command_line_and_api_are_the_trainers(tmp_path
 
     assert set(PRECISION_CHOICES) == set(PRECISIONS)
     assert set(JobOptions.model_fields["precision"].annotation.__args__) == set(PRECISIONS)
+    # The worker builds ReconstructOptions(**options): every API option must be one of its fields.
+    assert set(JobOptions.model_fields) <= {f.name for f in dataclasses.fields(ReconstructOptions)}
     with pytest.raises(MultiplyError) as err:
         reconstruct(tmp_path / "missing.mp4", tmp_path / "out", ReconstructOptions(precision="fp8"))
     assert err.value.code == "invalid_options" and "bf16" in err.value.message
