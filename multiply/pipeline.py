@@ -222,7 +222,7 @@ def _optimise_and_export(data, person_ids, preset, opts, device, out_dir, report
     trainer_cfg = preset.trainer
     if not opts.keypoints:
         trainer_cfg = dataclasses.replace(trainer_cfg, weights=dataclasses.replace(trainer_cfg.weights, keypoints=0.0))
-    schedule = training_schedule(preset, opts, data.persons, fitted=fit_summary is not None)
+    schedule = training_schedule(preset, opts, data.persons, fitted=fit_summary is not None or opts.init_from is None)
     trainer_cfg = dataclasses.replace(trainer_cfg, schedule=schedule)
     trainer = Trainer(scene, data, trainer_cfg, checkpoint)
     if initial is not None:
@@ -278,6 +278,15 @@ def _optimise_and_export(data, person_ids, preset, opts, device, out_dir, report
 
     write_report(out_dir, data.images.numpy(), data.frame_ids, people)
     return Reconstruction(out_dir, summary, rep)
+
+
+def fits_bodies(opts: ReconstructOptions, preset) -> bool:
+    """Whether the body fit (``multiply.training.silhouette``) runs before training: with
+    ``--init-from`` bodies (unless ``--no-body-fit``), not on perception's bodies, which
+    perception's own fit already fitted to the keypoints (``Preset.refit_perception``).
+    Either way the bodies count as fitted for ``training_schedule``: perception's fit also
+    set the shape from every frame at once."""
+    return opts.body_fit and (opts.init_from is not None or preset.refit_perception)
 
 
 def training_schedule(preset, opts: ReconstructOptions, persons: int, fitted: bool):
@@ -375,6 +384,8 @@ def _fit_bodies(
     if not opts.contact:  # the inter-person terms go together (the ablation's row (c) adds them all)
         config = dataclasses.replace(config, w_interpenetration=0.0)
     if not opts.body_fit or config.iterations <= 0 or (segmented and data.keypoints is None):
+        return None
+    if not fits_bodies(opts, preset):
         return None
     t0 = time.perf_counter()
     res = fit_to_masks(body, data.init, data.masks.to(data.init.pose.device), data.cameras, config, on_step, data.keypoints)

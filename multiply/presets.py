@@ -37,6 +37,14 @@ class Preset:
     # 45 mm higher; MPJPE 61 mm, 30 mm with the fitted shape kept; 2-person hug MPJPE 18.9 mm,
     # V-IoU 0.712, level with updating it).
     keep_fitted_shape: bool = True
+    # Raw video: run the keypoint-only fit above again on perception's bodies. Off: perception's
+    # own fit (multiply.perception.fitting) already fitted the same keypoints with priors this
+    # fit lacks (BlazePose's 3D bone directions, upright trunks, a shared ground plane), and
+    # refitting only moved the bodies off them. Measured (session 20, preview, 1 thread,
+    # perception fit -> after the refit, V-IoU / MPJPE mm): 2p wave 0.430 / 87.0 -> 0.414 / 91.0,
+    # 2p hug 0.353 / 127.3 -> 0.342 / 128.9, 3p hug 0.429 / 107.8 -> 0.391 / 120.7 (one person
+    # 76 -> 114 mm).
+    refit_perception: bool = False
 
 
 def get_preset(name: str) -> Preset:

@@ -83,3 +83,17 @@ def test_fixed_bodies_schedule_trains_fields_only():
     assert not any(s.poses or s.shape for s in fixed.stages)
     assert all(s.fields and s.mode == "render" for s in fixed.stages)
     assert fixed.total_steps == preset.trainer.steps
+
+
+def test_the_body_fit_runs_on_given_bodies_not_on_perceptions():
+    """Perception's bodies are already fitted to the keypoints; refitting them is opt-in."""
+    from multiply.pipeline import ReconstructOptions, fits_bodies
+    from multiply.presets import get_preset
+
+    preset = get_preset("preview")
+    assert fits_bodies(ReconstructOptions(init_from="gt"), preset)
+    assert not fits_bodies(ReconstructOptions(init_from="gt", body_fit=False), preset)
+    assert not fits_bodies(ReconstructOptions(), preset)  # raw video
+    preset.refit_perception = True
+    assert fits_bodies(ReconstructOptions(), preset)
+    assert not fits_bodies(ReconstructOptions(body_fit=False), preset)
