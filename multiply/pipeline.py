@@ -303,7 +303,7 @@ def training_schedule(preset, opts: ReconstructOptions, persons: int, fitted: bo
     steps = preset.trainer.steps
     if opts.alternation or opts.contact:
         contact = min(preset.contact_steps, max(1, steps // 20)) if opts.contact and persons > 1 else 0
-        schedule = multiply_schedule(steps, contact)
+        schedule = multiply_schedule(steps, contact, preset.contact_frames)
     else:
         schedule = copy.deepcopy(preset.trainer.schedule) or default_schedule(steps)
     for stage in schedule.stages:

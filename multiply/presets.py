@@ -27,6 +27,7 @@ class Preset:
     render_frames: int = 4  # frames volume-rendered into renders/ for the report
     prompting: PromptingConfig = field(default_factory=PromptingConfig)
     contact_steps: int = 60  # steps of each inter-person refinement stage
+    contact_frames: int = 1  # frames each of those steps refines
     fit: SilhouetteFitConfig = field(default_factory=SilhouetteFitConfig)  # body fit to the masks first
     # Body fit when the masks come from the segmenter: keypoints and priors only. Segmented
     # masks from the initial bodies are too poor to fit to (on the hug ablation the mask terms

@@ -19,8 +19,23 @@ from multiply.training.data import SceneData
 from multiply.training.model import LayeredScene
 
 
-def contact_terms(scene: LayeredScene, data: SceneData, frame: int, generator: torch.Generator, vertices: int = 2048) -> dict[str, Tensor]:
-    """Depth-order and interpenetration terms of one frame (differentiable w.r.t. the bodies)."""
+def contact_terms(
+    scene: LayeredScene, data: SceneData, frames: list[int], generator: torch.Generator, vertices: int = 2048,
+) -> dict[str, Tensor]:
+    """Depth-order and interpenetration terms, averaged over ``frames``, with the bodies'
+    temporal and pose priors (differentiable w.r.t. the bodies)."""
+    order, pen = zip(*(_frame_terms(scene, data, f, generator, vertices) for f in frames), strict=True)
+    b = scene.bodies
+    return {
+        "depth_order": torch.stack(order).mean(),
+        "interpenetration": torch.stack(pen).mean(),
+        "temporal": losses.temporal_smoothness(b.pose, b.translation),
+        "pose_prior": losses.pose_prior(b.pose, b.init_pose),
+    }
+
+
+def _frame_terms(scene: LayeredScene, data: SceneData, frame: int, generator: torch.Generator, vertices: int) -> tuple[Tensor, Tensor]:
+    """(depth order, interpenetration) of one frame, summed over ordered pairs of people."""
     state = scene.frame_state(frame)
     body = state.body
     P = body.vertices.shape[0]
@@ -48,10 +63,4 @@ def contact_terms(scene: LayeredScene, data: SceneData, frame: int, generator: t
             pts = pts.index_copy(0, torch.tensor([q], device=x_c.device), x_c[None])
             sdf = scene.fields.sdf(pts, state.pose_code)[q]
             pen = pen + interpenetration(torch.where(ok, sdf - level, torch.ones_like(sdf)))
-    b = scene.bodies
-    return {
-        "depth_order": order,
-        "interpenetration": pen,
-        "temporal": losses.temporal_smoothness(b.pose, b.translation),
-        "pose_prior": losses.pose_prior(b.pose, b.init_pose),
-    }
+    return order, pen

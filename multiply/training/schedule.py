@@ -47,6 +47,7 @@ class Stage:
     shape: bool = False  # update body shape
     alternate: bool = False  # confidence-guided: unreliable frames update poses only
     mode: str = "render"  # "render" (volume rendering) or "contact" (inter-person refinement)
+    frames: int = 1  # frames per step of a contact stage (a render step always takes one)
     weights: dict[str, float] = field(default_factory=dict)  # loss weight overrides
 
 
@@ -78,7 +79,7 @@ def default_schedule(steps: int) -> Schedule:
     ])
 
 
-def multiply_schedule(steps: int, contact_steps: int = 0) -> Schedule:
+def multiply_schedule(steps: int, contact_steps: int = 0, contact_frames: int = 1) -> Schedule:
     """The full method: warm-up, confidence-guided alternation, inter-person refinement, joint.
 
     Mirrors the official schedule in proportion: alternation until about half of training
@@ -93,9 +94,9 @@ def multiply_schedule(steps: int, contact_steps: int = 0) -> Schedule:
         half = alt // 3
         stages += [
             Stage("alternate", half, poses=True, shape=True, alternate=True),
-            Stage("contact", contact_steps, fields=False, poses=True, mode="contact"),
+            Stage("contact", contact_steps, fields=False, poses=True, mode="contact", frames=contact_frames),
             Stage("alternate2", alt - half, poses=True, shape=True, alternate=True),
-            Stage("contact2", contact_steps, fields=False, poses=True, mode="contact"),
+            Stage("contact2", contact_steps, fields=False, poses=True, mode="contact", frames=contact_frames),
         ]
     else:
         stages.append(Stage("alternate", alt, poses=True, shape=True, alternate=True))

@@ -134,11 +134,15 @@ class Trainer:
         """One optimisation step on one frame; returns the loss terms."""
         weights = self.config.weights.with_overrides(stage.weights)
         frame = int(torch.randint(self.data.frames, (1,), generator=self.generator))
+        frames = [frame]
         self.scene.bodies.set_trainable(stage.poses, stage.shape)
         if stage.mode == "contact":
             from multiply.training.contact import contact_terms
 
-            terms = contact_terms(self.scene, self.data, frame, self.generator)
+            if stage.frames > 1:  # distinct frames, the drawn one first
+                rest = torch.randperm(self.data.frames, generator=self.generator).tolist()
+                frames += [f for f in rest if f != frame][: stage.frames - 1]
+            terms = contact_terms(self.scene, self.data, frames, self.generator)
         else:
             batch = self.sampler.sample(frame, self.generator, self.device)
             state = self.scene.frame_state(frame)
@@ -155,7 +159,7 @@ class Trainer:
         if stage.shape:
             self.opt_body.step()
         if stage.poses:
-            self.opt_frames.step(torch.tensor([frame], device=self.scene.bodies.pose.device))
+            self.opt_frames.step(torch.tensor(frames, device=self.scene.bodies.pose.device))
         result = {k: float(v.detach()) for k, v in terms.items()}
         result["loss"] = float(loss.detach())
         return result

@@ -7,6 +7,8 @@ then resumed from its checkpoint by a fresh trainer must reproduce it.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -364,3 +366,28 @@ def test_a_frozen_shape_is_posed_once_and_follows_its_updates(body):
     assert grad is not moved and grad.vertices.requires_grad
     grad.vertices.sum().backward()
     assert bodies.shape.grad is not None and bodies.shape.grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize("frames", [1, 2])
+def test_a_contact_step_refines_its_frames_bodies_only(body, frames):
+    """A contact stage's step refines ``Stage.frames`` distinct frames: two overlapping people,
+    one step; exactly that many frames' poses and translations move, and no field does."""
+    from multiply.training.schedule import Schedule, Stage
+
+    base = _make_data(body)
+    init = base.init
+    shape = init.shape.expand(2, -1).clone()
+    trans = torch.cat([init.translation, init.translation + torch.tensor([0.12, 0.0, 0.0])], 1)  # 12 cm apart: overlapping
+    masks = torch.cat([base.masks, torch.zeros_like(base.masks)], 1)
+    data = SceneData(base.images, masks, base.cameras, BodyInit(shape, init.pose.expand(-1, 2, -1, -1).clone(), trans), [0, 1])
+    scene = _scene(data, body)
+    schedule = Schedule([Stage("contact", 1, fields=False, poses=True, mode="contact", frames=frames)])
+    trainer = Trainer(scene, data, dataclasses.replace(TRAIN, schedule=schedule, lr_translation=1e-2), None)
+    pose, translation = scene.bodies.pose.detach().clone(), scene.bodies.translation.detach().clone()
+    fields = [p.detach().clone() for p in scene.fields.parameters()]
+    terms = trainer.fit().history[-1]
+    assert terms["interpenetration"] > 0  # the people really overlap
+    moved = ((scene.bodies.translation.detach() - translation).abs().amax((1, 2)) > 0) | (
+        (scene.bodies.pose.detach() - pose).abs().amax((1, 2, 3)) > 0)
+    assert int(moved.sum()) == frames
+    assert all(torch.equal(a, b.detach()) for a, b in zip(fields, scene.fields.parameters(), strict=True))
