@@ -131,7 +131,7 @@ class Trainer:
         return TrainResult(self.history, self.stage_seconds, resumed, self.step)
 
     def train_step(self, stage: Stage) -> dict[str, float]:
-        """One optimisation step on one frame; returns the loss terms."""
+        """One optimisation step on one frame (a contact stage: ``stage.frames``); returns the loss terms."""
         weights = self.config.weights.with_overrides(stage.weights)
         frame = int(torch.randint(self.data.frames, (1,), generator=self.generator))
         frames = [frame]
