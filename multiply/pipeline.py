@@ -383,9 +383,7 @@ def _fit_bodies(
     config = preset.fit_segmented if segmented else preset.fit
     if not opts.contact:  # the inter-person terms go together (the ablation's row (c) adds them all)
         config = dataclasses.replace(config, w_interpenetration=0.0)
-    if not opts.body_fit or config.iterations <= 0 or (segmented and data.keypoints is None):
-        return None
-    if not fits_bodies(opts, preset):
+    if not fits_bodies(opts, preset) or config.iterations <= 0 or (segmented and data.keypoints is None):
         return None
     t0 = time.perf_counter()
     res = fit_to_masks(body, data.init, data.masks.to(data.init.pose.device), data.cameras, config, on_step, data.keypoints)
