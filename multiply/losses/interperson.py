@@ -5,6 +5,8 @@ mesh of another person ``q`` is in front of ``p``'s mesh there, push ``p`` forwa
 with ``softplus(d_p(x) - d_q(x))`` on the differentiable rasterised depths.
 Interpenetration: vertices of ``p`` that lie inside ``q`` (negative SDF of ``q`` evaluated in
 ``q``'s canonical space) are pulled to ``q``'s surface with ``relu(-sdf_q)``.
+Field overlap: the same idea for the learned surfaces rather than the bodies: a point inside
+both ``p``'s and ``q``'s surface costs the shallower of its two penetration depths.
 """
 
 from __future__ import annotations
@@ -29,6 +31,16 @@ def depth_order(depth_p: Tensor, depth_q: Tensor, mask_p: Tensor, visible_q: Ten
 def interpenetration(sdf_of_other: Tensor) -> Tensor:
     """Mean penetration depth relu(-sdf) of one person's vertices inside another person."""
     return torch.relu(-sdf_of_other).mean()
+
+
+def field_overlap(inside_own: Tensor, inside_other: Tensor) -> Tensor:
+    """Mean over points of ``min(depth inside own person, depth inside other person)``.
+
+    Both [N] are penetration depths ``relu(level - sdf)`` (0 outside). The minimum is the depth
+    a point would have to move to leave the overlap; its gradient goes to whichever surface it
+    is shallower in, so the person that holds the point more firmly keeps it.
+    """
+    return torch.minimum(inside_own, inside_other).mean()
 
 
 def penetration_depth(points: Tensor, surface: Tensor, normals: Tensor, nearest: Tensor | None = None) -> tuple[Tensor, Tensor]:

@@ -5,6 +5,9 @@ points of training: each step takes one frame, rasterises the posed bodies (diff
 depth), and penalises depth-order violations against the current segmentation and vertices of
 one person inside another (evaluated with the other person's learned SDF in its canonical
 space, against the level its surface is drawn and exported at). Only body parameters are updated.
+
+:func:`overlap_term` is the rendering stages' counterpart for the learned surfaces: the
+bodies may be apart while the fields, free where no ray sees them, grow into each other.
 """
 
 from __future__ import annotations
@@ -13,10 +16,10 @@ import torch
 from torch import Tensor
 
 from multiply import losses
-from multiply.losses.interperson import depth_order, interpenetration
+from multiply.losses.interperson import depth_order, field_overlap, interpenetration
 from multiply.rendering.raster import interpolate, rasterize
 from multiply.training.data import SceneData
-from multiply.training.model import LayeredScene
+from multiply.training.model import FrameState, LayeredScene
 
 
 def contact_terms(
@@ -64,3 +67,28 @@ def _frame_terms(scene: LayeredScene, data: SceneData, frame: int, generator: to
             sdf = scene.fields.sdf(pts, state.pose_code)[q]
             pen = pen + interpenetration(torch.where(ok, sdf - level, torch.ones_like(sdf)))
     return order, pen
+
+
+def overlap_term(scene: LayeredScene, state: FrameState, generator: torch.Generator, points: int = 512, spread: float = 0.03) -> Tensor:
+    """Overlap of the learned surfaces in one frame: probe points around each person's posed
+    body (``points`` vertices each, Gaussian offsets of ``spread`` metres), every person's SDF
+    at every probe (one batched field call), and :func:`field_overlap` of each probe's own
+    person against each other person, summed over ordered pairs. Differentiable w.r.t. the
+    fields and, through inverse skinning, the poses; the probes themselves are fixed."""
+    verts = state.body.vertices.detach()
+    P, V, _ = verts.shape
+    if P < 2:
+        return verts.new_zeros(())
+    idx = torch.randint(V, (P, points), generator=generator).to(verts.device)
+    noise = torch.randn(P, points, 3, generator=generator).to(verts) * spread
+    probes = (torch.gather(verts, 1, idx[..., None].expand(-1, -1, 3)) + noise).reshape(P * points, 3)
+    canon, valid = zip(*(state.inverse(probes, q) for q in range(P)), strict=True)
+    sdf = scene.fields.sdf(torch.stack(canon), state.pose_code)  # [P (field), P * points]
+    depth = torch.where(torch.stack(valid), torch.relu(scene.surface_level() - sdf), torch.zeros_like(sdf))
+    depth = depth.reshape(P, P, points)  # [field q, probes of p, point]
+    total = verts.new_zeros(())
+    for p in range(P):
+        for q in range(P):
+            if q != p:
+                total = total + field_overlap(depth[p, p], depth[q, p])
+    return total

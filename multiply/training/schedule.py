@@ -26,6 +26,7 @@ class LossWeights:
     keypoints: float = 0.5  # 2D keypoint reprojection (Geman-McClure), when keypoints are given
     depth_order: float = 0.1  # contact stages only
     interpenetration: float = 1.0  # contact stages only
+    overlap: float = 0.0  # learned surfaces inside each other (rendering stages, several people)
 
     def with_overrides(self, overrides: dict[str, float]) -> LossWeights:
         values = dict(self.__dict__)

@@ -184,6 +184,10 @@ class Trainer:
             body_sdf = scene.fields.body_sdf(inside)
             sdf = scene.fields.sdf(inside, state.pose_code)
             terms["in_shape"] = losses.in_shape(torch.where(body_sdf < -0.02, sdf, torch.zeros_like(sdf)))
+        if w.overlap and P > 1:
+            from multiply.training.contact import overlap_term
+
+            terms["overlap"] = overlap_term(scene, state, self.generator)
         if w.tv:
             terms["tv"] = scene.fields.encoding.tv_loss()
         if bodies.pose.requires_grad and self.data.keypoints is not None and w.keypoints:

@@ -391,3 +391,53 @@ def test_a_contact_step_refines_its_frames_bodies_only(body, frames):
         (scene.bodies.pose.detach() - pose).abs().amax((1, 2, 3)) > 0)
     assert int(moved.sum()) == frames
     assert all(torch.equal(a, b.detach()) for a, b in zip(fields, scene.fields.parameters(), strict=True))
+
+
+def _two_people(body, apart: float) -> SceneData:
+    """The clip with a second copy of its person ``apart`` metres along x (no mask of its own)."""
+    base = _make_data(body)
+    init = base.init
+    shape = init.shape.expand(2, -1).clone()
+    trans = torch.cat([init.translation, init.translation + torch.tensor([apart, 0.0, 0.0])], 1)
+    masks = torch.cat([base.masks, torch.zeros_like(base.masks)], 1)
+    return SceneData(base.images, masks, base.cameras, BodyInit(shape, init.pose.expand(-1, 2, -1, -1).clone(), trans), [0, 1])
+
+
+def test_field_overlap_is_zero_apart_and_training_on_it_separates_the_surfaces(body):
+    """``overlap_term``: two people 1.5 m apart give exactly 0; 12 cm apart their learned
+    surfaces (the body-shaped start) overlap, and steps on that term alone, fields only, shrink it."""
+    from multiply.training.contact import overlap_term
+
+    far = _scene(_two_people(body, 1.5), body)
+    with torch.no_grad():
+        assert float(overlap_term(far, far.frame_state(0), torch.Generator().manual_seed(0))) == 0.0
+    scene = _scene(_two_people(body, 0.12), body)
+    scene.bodies.set_trainable(poses=False, shape=False)  # the bodies stay: one frame state serves every step
+    state = scene.frame_state(0)
+
+    def measure() -> float:
+        with torch.no_grad():
+            return float(overlap_term(scene, state, torch.Generator().manual_seed(1), points=2048))
+
+    before = measure()
+    assert before > 1e-3  # mean depth of the shallower surface, metres: the bodies really overlap
+    opt = torch.optim.Adam(scene.fields.parameters(), lr=5e-3)
+    gen = torch.Generator().manual_seed(2)
+    for _ in range(20):
+        opt.zero_grad()
+        overlap_term(scene, state, gen).backward()
+        opt.step()
+    assert measure() < 0.5 * before
+
+
+def test_the_overlap_weight_adds_the_term_to_a_rendering_step(body):
+    """With ``LossWeights.overlap`` set, a rendering step on two people reports the term (and
+    without it, does not compute it)."""
+    from multiply.training.schedule import LossWeights
+
+    data = _two_people(body, 0.12)
+    runs = {}
+    for w in (0.0, 1.0):
+        cfg = dataclasses.replace(TRAIN, steps=1, weights=LossWeights(overlap=w))
+        runs[w] = Trainer(_scene(data, body), data, cfg, None).fit().history[-1]
+    assert "overlap" not in runs[0.0] and runs[1.0]["overlap"] > 0
