@@ -57,7 +57,7 @@ class ReconstructOptions:
     checkpoint_every: int | None = None  # checkpoint interval (steps); else $MULTIPLY_CHECKPOINT_EVERY or the preset
     prompting: bool = True  # progressive re-prompting of the segmenter (paper 3.3)
     alternation: bool = True  # confidence-guided alternating updates (paper 3.4)
-    contact: bool = True  # depth-order and interpenetration refinement stages (paper 3.5), and the body fit's interpenetration term if enabled
+    contact: bool = True  # depth-order and interpenetration refinement stages (paper 3.5), the learned surfaces' overlap term, and the body fit's interpenetration term if enabled
     keypoints: bool = False  # keypoint term in the rendering stages too (the body fit always uses detections)
     body_fit: bool = True  # fit the initial bodies to the masks before training (multiply.training.silhouette)
     refine_bodies: bool = True  # False: no stage moves the bodies (poses you trust, e.g. motion capture)
@@ -308,6 +308,8 @@ def training_schedule(preset, opts: ReconstructOptions, persons: int, fitted: bo
         schedule = copy.deepcopy(preset.trainer.schedule) or default_schedule(steps)
     for stage in schedule.stages:
         stage.alternate = stage.alternate and opts.alternation
+        if not opts.contact:  # the inter-person terms go together, the learned surfaces' overlap too
+            stage.weights = {**stage.weights, "overlap": 0.0}
         stage.shape = stage.shape and not (fitted and preset.keep_fitted_shape) and opts.refine_bodies
         stage.poses = stage.poses and opts.refine_bodies
     if not opts.refine_bodies:

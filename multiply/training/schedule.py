@@ -26,7 +26,10 @@ class LossWeights:
     keypoints: float = 0.5  # 2D keypoint reprojection (Geman-McClure), when keypoints are given
     depth_order: float = 0.1  # contact stages only
     interpenetration: float = 1.0  # contact stages only
-    overlap: float = 0.0  # learned surfaces inside each other (rendering stages, several people)
+    # Learned surfaces inside each other (rendering stages, several people; off with the other
+    # inter-person terms, pipeline.training_schedule). Weight 10 measured on the raw-video hugs
+    # and the ablation's row (c), docs/design.md, *Interpenetration of the learned surfaces*.
+    overlap: float = 10.0
 
     def with_overrides(self, overrides: dict[str, float]) -> LossWeights:
         values = dict(self.__dict__)

@@ -71,6 +71,20 @@ def test_run_schedule_keeps_the_fitted_shape(alternation, contact):
     assert any(s.shape for s in training_schedule(preset, opts, persons=2, fitted=True).stages)
 
 
+@pytest.mark.parametrize("contact", [True, False])
+def test_the_overlap_term_goes_with_the_inter_person_terms(contact):
+    """``contact=False`` (the ablation's rows before (c), ``--no-contact``) turns the learned
+    surfaces' overlap off in every stage; with it on, the stages keep the preset's weight."""
+    from multiply.pipeline import ReconstructOptions, training_schedule
+    from multiply.presets import get_preset
+
+    preset = get_preset("preview")
+    schedule = training_schedule(preset, ReconstructOptions(contact=contact), persons=2, fitted=True)
+    weights = [preset.trainer.weights.with_overrides(s.weights).overlap for s in schedule.stages]
+    assert weights == [preset.trainer.weights.overlap if contact else 0.0] * len(schedule.stages)
+    assert preset.trainer.weights.overlap > 0
+
+
 def test_fixed_bodies_schedule_trains_fields_only():
     """``refine_bodies=False``: no stage moves poses or shape, the body-only stages are gone."""
     from multiply.pipeline import ReconstructOptions, training_schedule
