@@ -166,7 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --init-from: ground-truth masks, or segment from the initial bodies")
     r.add_argument("--no-prompting", action="store_true", help="disable progressive re-prompting")
     r.add_argument("--no-alternation", action="store_true", help="disable confidence-guided alternation")
-    r.add_argument("--no-contact", action="store_true", help="disable depth-order/interpenetration stages")
+    r.add_argument("--no-contact", action="store_true", help="disable the inter-person terms (depth-order/interpenetration stages, learned-surface overlap)")
     r.add_argument("--no-body-fit", action="store_true", help="skip fitting the initial bodies to the masks")
     r.add_argument("--fixed-bodies", action="store_true",
                    help="never move the initial bodies (with --no-body-fit: poses you trust, e.g. motion capture)")
