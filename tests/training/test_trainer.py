@@ -368,18 +368,23 @@ def test_a_frozen_shape_is_posed_once_and_follows_its_updates(body):
     assert bodies.shape.grad is not None and bodies.shape.grad.abs().sum() > 0
 
 
+def _two_people(body, apart: float) -> SceneData:
+    """The clip with a second copy of its person ``apart`` metres along x (no mask of its own)."""
+    base = _make_data(body)
+    init = base.init
+    shape = init.shape.expand(2, -1).clone()
+    trans = torch.cat([init.translation, init.translation + torch.tensor([apart, 0.0, 0.0])], 1)
+    masks = torch.cat([base.masks, torch.zeros_like(base.masks)], 1)
+    return SceneData(base.images, masks, base.cameras, BodyInit(shape, init.pose.expand(-1, 2, -1, -1).clone(), trans), [0, 1])
+
+
 @pytest.mark.parametrize("frames", [1, 2])
 def test_a_contact_step_refines_its_frames_bodies_only(body, frames):
     """A contact stage's step refines ``Stage.frames`` distinct frames: two overlapping people,
     one step; exactly that many frames' poses and translations move, and no field does."""
     from multiply.training.schedule import Schedule, Stage
 
-    base = _make_data(body)
-    init = base.init
-    shape = init.shape.expand(2, -1).clone()
-    trans = torch.cat([init.translation, init.translation + torch.tensor([0.12, 0.0, 0.0])], 1)  # 12 cm apart: overlapping
-    masks = torch.cat([base.masks, torch.zeros_like(base.masks)], 1)
-    data = SceneData(base.images, masks, base.cameras, BodyInit(shape, init.pose.expand(-1, 2, -1, -1).clone(), trans), [0, 1])
+    data = _two_people(body, 0.12)  # 12 cm apart: overlapping
     scene = _scene(data, body)
     schedule = Schedule([Stage("contact", 1, fields=False, poses=True, mode="contact", frames=frames)])
     trainer = Trainer(scene, data, dataclasses.replace(TRAIN, schedule=schedule, lr_translation=1e-2), None)
@@ -391,16 +396,6 @@ def test_a_contact_step_refines_its_frames_bodies_only(body, frames):
         (scene.bodies.pose.detach() - pose).abs().amax((1, 2, 3)) > 0)
     assert int(moved.sum()) == frames
     assert all(torch.equal(a, b.detach()) for a, b in zip(fields, scene.fields.parameters(), strict=True))
-
-
-def _two_people(body, apart: float) -> SceneData:
-    """The clip with a second copy of its person ``apart`` metres along x (no mask of its own)."""
-    base = _make_data(body)
-    init = base.init
-    shape = init.shape.expand(2, -1).clone()
-    trans = torch.cat([init.translation, init.translation + torch.tensor([apart, 0.0, 0.0])], 1)
-    masks = torch.cat([base.masks, torch.zeros_like(base.masks)], 1)
-    return SceneData(base.images, masks, base.cameras, BodyInit(shape, init.pose.expand(-1, 2, -1, -1).clone(), trans), [0, 1])
 
 
 def test_field_overlap_is_zero_apart_and_training_on_it_separates_the_surfaces(body):
