@@ -178,7 +178,7 @@ def run_case(case: Case, work: Path) -> list[dict]:
     rep = result.report
     extra = {
         "wall_s": wall, "timings_s": rep["timings_s"], "stage_seconds": rep["stage_seconds"],
-        "peak_rss_mb": rep["peak_rss_mb"], "steps": rep["steps"], "device": rep["device"],
+        "peak_rss_mb": rep["peak_rss_mb"], "peak_memory_scope": rep.get("peak_memory_scope"), "steps": rep["steps"], "device": rep["device"],
         "background_load_cores": None if load is None else round(load, 2),
         "machine": machine(), "video_sha256": sha256_file(scene_dir / "video.mp4"),
         "final_confidence": rep["confidence"][-1]["confidence"] if rep.get("confidence") else None,

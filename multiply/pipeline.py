@@ -12,7 +12,6 @@ import copy
 import dataclasses
 import json
 import os
-import resource
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +21,7 @@ import cv2
 import numpy as np
 import torch
 
+from multiply.memory import PeakMemory
 from multiply.progress import CancelToken, MultiplyError, ProgressCallback, ProgressEvent
 from multiply.rendering.camera import Camera
 from multiply.video.decode import decode
@@ -117,6 +117,7 @@ def reconstruct(
     if every:
         preset.trainer = dataclasses.replace(preset.trainer, checkpoint_every=max(1, every))
     device = resolve_device(opts.device)
+    memory = PeakMemory.start(device)
     torch.manual_seed(opts.seed)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -136,7 +137,7 @@ def reconstruct(
     report("init", 0.0)
     data, person_ids = _initialise(decoded, opts, preset.max_side, perception)
     timings["init"] = time.perf_counter() - t0
-    return _optimise_and_export(data, person_ids, preset, opts, device, out_dir, report, cancel, timings)
+    return _optimise_and_export(data, person_ids, preset, opts, device, out_dir, report, cancel, timings, memory)
 
 
 def _initialise(decoded, opts: ReconstructOptions, max_side: int, perception_cfg: PerceptionConfig):
@@ -180,7 +181,9 @@ def _initialise(decoded, opts: ReconstructOptions, max_side: int, perception_cfg
     return data, [str(i) for i in perception.ids]
 
 
-def _optimise_and_export(data, person_ids, preset, opts, device, out_dir, report, cancel, timings) -> Reconstruction:
+def _optimise_and_export(
+    data, person_ids, preset, opts, device, out_dir, report, cancel, timings, memory: PeakMemory
+) -> Reconstruction:
     from multiply.body import load_body_model
     from multiply.export import reconstruction as export
     from multiply.training.bodies import save_bodies
@@ -266,8 +269,7 @@ def _optimise_and_export(data, person_ids, preset, opts, device, out_dir, report
         "steps": result.steps,
         "loss_history": result.history,
         "rendered_frames": rendered,
-        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-        "peak_cuda_mb": torch.cuda.max_memory_allocated() / 2**20 if device.type == "cuda" else None,
+        **memory.read(),  # peak_rss_mb, peak_cuda_mb, peak_memory_scope: this run's, not the process's
         "beta": float(scene.density.beta.detach()),
         "confidence": [dataclasses.asdict(r) for r in trainer.refreshes],
         "body_fit": fit_summary,

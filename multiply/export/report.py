@@ -60,10 +60,23 @@ def turntable(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, views
     return np.concatenate(tiles, axis=1)
 
 
+def plotted_losses(history: list[dict]) -> list[str]:
+    """The curves the report plots: the total, then every loss term (a field of
+    :class:`~multiply.training.schedule.LossWeights`) that the history logs with a positive
+    value somewhere, in that class's order. Read from the weights, not listed here, so a new
+    term shows up without touching the report; terms that are always 0 (off in this run) and
+    the history's bookkeeping keys (step, stage) are left out."""
+    from dataclasses import fields
+
+    from multiply.training.schedule import LossWeights
+
+    keys = ["loss"] + [f.name for f in fields(LossWeights)]
+    return [k for k in keys if any(h.get(k, 0.0) > 0.0 for h in history)]
+
+
 def _plot_losses(history: list[dict], path: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 3.2), dpi=100)
-    keys = [k for k in ("loss", "rgb", "mask", "eikonal", "depth_order", "interpenetration") if any(k in h for h in history)]
-    for key in keys:
+    for key in plotted_losses(history):
         pts = [(h["step"], h[key]) for h in history if key in h]
         ax.plot([p[0] for p in pts], [p[1] for p in pts], label=key)
     ax.set_yscale("log")
