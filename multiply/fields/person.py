@@ -148,6 +148,3 @@ class PersonFields(nn.Module):
         pts = torch.cat([x[:, :, None] + offsets, x[:, :, None] - offsets], dim=2)  # [P,N,6,3]
         vals = self.sdf(pts.reshape(P, N * 6, 3), code).reshape(P, N, 6)
         return (vals[..., :3] - vals[..., 3:]) / (2 * eps)
-
-    def field_parameters(self) -> list[nn.Parameter]:
-        return [p for name, p in self.named_parameters() if not name.startswith("appearance")]

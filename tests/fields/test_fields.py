@@ -121,7 +121,6 @@ def test_person_fields_start_at_the_body_sdf(kind):
     out = fields(x, frame=2)
     assert out.rgb.shape == (2, 100, 3) and (out.rgb >= 0).all() and (out.rgb <= 1).all()
     assert fields.appearance.shape == (3, 2)
-    assert not any(p is fields.appearance for p in fields.field_parameters())
 
 
 def _decoders_random(fields: PersonFields) -> None:
