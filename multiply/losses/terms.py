@@ -42,13 +42,41 @@ def in_shape(sdf_inside: Tensor) -> Tensor:
     return torch.relu(sdf_inside).mean()
 
 
-def temporal_smoothness(pose: Tensor, translation: Tensor) -> Tensor:
-    """Squared second differences over frames of pose [F, P, J, 3] and translation [F, P, 3]."""
+def temporal_smoothness(pose: Tensor, translation: Tensor, joint_weights: Tensor | None = None) -> Tensor:
+    """Squared second differences over frames of pose [F, P, J, 3] and translation [F, P, 3].
+
+    ``joint_weights`` [F - 2, P, J] scales each joint's acceleration at each middle frame (1:
+    the plain term), e.g. :func:`observed_joint_weights`."""
     if pose.shape[0] < 3:
         return pose.sum() * 0.0
-    acc_pose = pose[2:] - 2 * pose[1:-1] + pose[:-2]
+    acc_pose = (pose[2:] - 2 * pose[1:-1] + pose[:-2]).pow(2).sum(-1)
+    if joint_weights is not None:
+        acc_pose = acc_pose * joint_weights
     acc_tr = translation[2:] - 2 * translation[1:-1] + translation[:-2]
-    return acc_pose.pow(2).sum(-1).mean() + acc_tr.pow(2).sum(-1).mean()
+    return acc_pose.mean() + acc_tr.pow(2).sum(-1).mean()
+
+
+def observed_joint_weights(
+    confidence: Tensor, joint_keypoints: list[list[int]], observed: float, threshold: float = 0.5
+) -> Tensor:
+    """Per-joint weights [F - 2, P, J] of the temporal term from keypoint confidences [F, P, K]:
+    ``observed`` for a joint whose rotation places keypoints (``joint_keypoints[j]``, COCO
+    indices; empty: none) that are all detected (confidence > threshold) in the three frames
+    of the acceleration, 1 otherwise.
+
+    Why: the smoothness prior is what decides a joint the images do not show, so it must be
+    strong there; where every frame sees where the joint puts its child, the images decide and
+    a strong prior only flattens real fast motion (a waving arm at 10 fps)."""
+    seen = confidence > threshold  # [F, P, K]
+    F_, P = seen.shape[:2]
+    out = torch.ones(max(F_ - 2, 0), P, len(joint_keypoints), dtype=torch.float32, device=confidence.device)
+    for j, kps in enumerate(joint_keypoints):
+        if not kps:
+            continue
+        ok = seen[..., kps].all(-1)  # [F, P]
+        triple = ok[2:] & ok[1:-1] & ok[:-2]
+        out[:, :, j] = torch.where(triple, torch.full_like(out[:, :, j], observed), out[:, :, j])
+    return out
 
 
 def pose_prior(pose: Tensor, init_pose: Tensor) -> Tensor:

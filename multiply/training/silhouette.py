@@ -40,6 +40,7 @@ from multiply.body.lbs import add_translation, forward_kinematics, skin, tree_le
 from multiply.losses.interperson import penetration_depth
 from multiply.losses.terms import (
     keypoints_2d,
+    observed_joint_weights,
     pose_prior,
     shape_prior,
     temporal_smoothness,
@@ -48,6 +49,21 @@ from multiply.losses.terms import (
 from multiply.rendering.camera import Camera
 from multiply.rendering.raster import vertex_normals
 from multiply.training.bodies import BodyInit
+
+# COCO-17 keypoints each driven joint's rotation places (its children); none for the ankles and
+# wrists (COCO has no toes or fingers). Names are the 21 driven Anny / SMPL-style joints.
+_JOINT_KEYPOINTS = {
+    "pelvis": [5, 6, 11, 12], "spine1": [5, 6], "spine2": [5, 6], "spine3": [5, 6], "chest": [5, 6],
+    "neck": [0, 1, 2, 3, 4], "head": [0, 1, 2, 3, 4],
+    "left_collar": [5], "right_collar": [6], "left_shoulder": [7], "right_shoulder": [8],
+    "left_elbow": [9], "right_elbow": [10], "left_hip": [13], "right_hip": [14],
+    "left_knee": [15], "right_knee": [16],
+}
+
+
+def joint_keypoints(joint_names: list[str]) -> list[list[int]]:
+    """For each joint name, the COCO-17 keypoints its rotation places (empty if none / unknown)."""
+    return [_JOINT_KEYPOINTS.get(n, []) for n in joint_names]
 
 
 @dataclass
@@ -64,6 +80,11 @@ class SilhouetteFitConfig:
     w_inside: float = 1.0
     w_cover: float = 1.0
     w_temporal: float = 300.0  # on squared second differences (radians, metres); swept 30-1000 on the hug
+    # Factor on w_temporal for a joint whose child keypoints are detected in all three frames of
+    # the acceleration (losses.terms.observed_joint_weights); 1: every joint alike. Measured
+    # (docs/design.md, Body fit): 1-person walk V-IoU 0.673 -> 0.712, 3-person hug MPJPE 39.9 ->
+    # 36.3 mm, 2-person hug V-IoU 0.728 -> 0.721.
+    temporal_observed: float = 0.3
     w_pose_prior: float = 1e-3  # squared deviation from the initial pose
     w_shape_prior: float = 1e-2
     w_translation_prior: float = 0.0  # squared deviation (m) from the initial translation: depth is weakly observed
@@ -148,6 +169,9 @@ def fit_to_masks(
         reg = reg[:, kp_idx]
         vidx = torch.cat([vidx, kp_idx])
         kp_target = keypoints.float().to(dev)
+    joint_w = None
+    if keypoints is not None and cfg.temporal_observed != 1.0 and hasattr(body, "joint_names"):
+        joint_w = observed_joint_weights(keypoints[..., 2].float().to(dev), joint_keypoints(list(body.joint_names)), cfg.temporal_observed)
     weights_sub = body.skinning_weights[vidx].float()
     parents = body.parents.tolist()
     levels = tree_levels(parents)
@@ -200,7 +224,7 @@ def fit_to_masks(
         loss = (
             cfg.w_inside * inside / (cfg.rho**2)
             + cfg.w_cover * cover
-            + cfg.w_temporal * temporal_smoothness(pose, transl)
+            + cfg.w_temporal * temporal_smoothness(pose, transl, joint_w)
             + cfg.w_pose_prior * pose_prior(pose, pose0)
             + cfg.w_shape_prior * shape_prior(shape, shape0)
             + cfg.w_translation_prior * translation_prior(transl, transl0)

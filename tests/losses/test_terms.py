@@ -99,3 +99,31 @@ def test_penetration_depth_matches_the_exact_depth_inside_a_sphere():
     # Given indices are reused as they are (no new search).
     again, same = penetration_depth(points.detach(), surface[None], normals[None], nearest)
     assert same is nearest and torch.allclose(again, depth.detach())
+
+
+def test_temporal_smoothness_joint_weights_scale_each_joint():
+    pose = torch.zeros(3, 1, 2, 3)
+    pose[1, 0, 0, 0] = 1.0  # acceleration -2 on joint 0 only
+    tr = torch.zeros(3, 1, 3)
+    weights = torch.tensor([[[0.25, 1.0]]])  # [F - 2, P, J]
+    assert losses.temporal_smoothness(pose, tr, weights).item() == pytest.approx(0.25 * 4.0 / 2)
+    assert losses.temporal_smoothness(pose, tr, torch.ones(1, 1, 2)).item() == pytest.approx(losses.temporal_smoothness(pose, tr).item())
+
+
+def test_observed_joint_weights_need_every_keypoint_in_all_three_frames():
+    conf = torch.ones(5, 2, 17)  # [F, P, K]
+    conf[2, 0, 9] = 0.0  # person 0's left wrist unseen in frame 2
+    conf[:, 1, 0] = 0.2  # person 1's nose never confidently seen
+    joint_keypoints = [[9], [0, 1], [], [5, 6]]  # elbow-like, head-like, no keypoints, trunk-like
+    w = losses.observed_joint_weights(conf, joint_keypoints, observed=0.3)
+    assert w.shape == (3, 2, 4)
+    # person 0, joint 0: the accelerations centred on frames 1, 2, 3 all use frame 2
+    assert w[:, 0, 0].tolist() == [1.0, 1.0, 1.0]
+    conf[2, 0, 9] = 1.0
+    conf[4, 0, 9] = 0.0  # now only the acceleration centred on frame 3 sees the gap
+    w = losses.observed_joint_weights(conf, joint_keypoints, observed=0.3)
+    assert w[:, 0, 0].tolist() == pytest.approx([0.3, 0.3, 1.0])
+    assert (w[:, 1, 1] == 1.0).all()  # one of its keypoints below the threshold
+    assert (w[:, :, 2] == 1.0).all()  # a joint without keypoints keeps the full prior
+    assert torch.allclose(w[:, :, 3], torch.tensor(0.3))
+    assert losses.observed_joint_weights(conf[:2], joint_keypoints, 0.3).shape == (0, 2, 4)

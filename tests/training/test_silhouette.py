@@ -156,3 +156,16 @@ def test_keypoints_alone_fit_and_the_mask_distances_are_still_reported(body):
     assert err_after < 0.5 * err_before, (err_before, err_after)
     assert np.isfinite(res.cover_px) and np.isfinite(res.inside_px)
     assert res.cover_px < 3.0, res.cover_px  # the bodies are back on their masks
+
+
+def test_joint_keypoints_follow_the_driven_joints():
+    from multiply.body import load_body_model
+    from multiply.training.silhouette import joint_keypoints
+
+    names = list(load_body_model("anny").joint_names)
+    table = dict(zip(names, joint_keypoints(names), strict=True))
+    assert table["left_elbow"] == [9] and table["right_elbow"] == [10]  # the elbow places the wrist
+    assert table["left_knee"] == [15] and table["left_hip"] == [13]
+    assert table["left_wrist"] == [] and table["right_ankle"] == []  # COCO has no hand or toe
+    assert joint_keypoints(["unknown"]) == [[]]
+    assert all(0 <= k < 17 for kps in table.values() for k in kps)
