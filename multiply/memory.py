@@ -1,14 +1,15 @@
 """Peak memory of one run, not of whichever process happens to run it.
 
 ``getrusage``'s ``ru_maxrss`` and ``torch.cuda.max_memory_allocated`` are high-water marks of
-the whole process. A service worker runs many jobs in one process, so without a reset every
-job's ``report.json`` would show the largest job seen so far, and a benchmark that runs its
-cases in one process would charge each case with the ones before it. :meth:`PeakMemory.start`
+the whole process. A process that runs several reconstructions one after another (the
+benchmark's cases, a ``--pool=solo`` worker; the production prefork worker starts a fresh
+child per job) would, without a reset, report the largest run seen so far in every later
+run's ``report.json``. :meth:`PeakMemory.start`
 resets both marks when the run begins; :meth:`PeakMemory.read` reports them with their scope:
 ``"run"`` when the reset worked, ``"process"`` where it cannot be done (no writable
 ``/proc/self/clear_refs``: not Linux, or a locked-down container), so a reader knows which
 figure they have. Two runs at once in one process would share the marks; the CLI, the Celery
-worker (one task per child process) and the benchmark never do that.
+worker (one task at a time per process) and the benchmark never do that.
 """
 
 from __future__ import annotations
