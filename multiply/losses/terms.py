@@ -71,11 +71,9 @@ def observed_joint_weights(
     F_, P = seen.shape[:2]
     out = torch.ones(max(F_ - 2, 0), P, len(joint_keypoints), dtype=torch.float32, device=confidence.device)
     for j, kps in enumerate(joint_keypoints):
-        if not kps:
-            continue
-        ok = seen[..., kps].all(-1)  # [F, P]
-        triple = ok[2:] & ok[1:-1] & ok[:-2]
-        out[:, :, j] = torch.where(triple, torch.full_like(out[:, :, j], observed), out[:, :, j])
+        if kps:
+            ok = seen[..., kps].all(-1)  # [F, P]
+            out[:, :, j][ok[2:] & ok[1:-1] & ok[:-2]] = observed
     return out
 
 

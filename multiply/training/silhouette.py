@@ -35,7 +35,7 @@ import torch.nn.functional as F
 from scipy.spatial import cKDTree
 from torch import Tensor
 
-from multiply.body.base import BodyModel
+from multiply.body.base import COCO17, BodyModel
 from multiply.body.lbs import add_translation, forward_kinematics, skin, tree_levels
 from multiply.losses.interperson import penetration_depth
 from multiply.losses.terms import (
@@ -50,20 +50,25 @@ from multiply.rendering.camera import Camera
 from multiply.rendering.raster import vertex_normals
 from multiply.training.bodies import BodyInit
 
-# COCO-17 keypoints each driven joint's rotation places (its children); none for the ankles and
-# wrists (COCO has no toes or fingers). Names are the 21 driven Anny / SMPL-style joints.
+# The COCO-17 keypoints each driven joint's rotation places (its children); none for the
+# ankles and wrists (COCO has no toes or fingers). Keys are the 21 driven Anny / SMPL joints.
+_FACE = ("nose", "left_eye", "right_eye", "left_ear", "right_ear")
+_SHOULDERS = ("left_shoulder", "right_shoulder")
 _JOINT_KEYPOINTS = {
-    "pelvis": [5, 6, 11, 12], "spine1": [5, 6], "spine2": [5, 6], "spine3": [5, 6], "chest": [5, 6],
-    "neck": [0, 1, 2, 3, 4], "head": [0, 1, 2, 3, 4],
-    "left_collar": [5], "right_collar": [6], "left_shoulder": [7], "right_shoulder": [8],
-    "left_elbow": [9], "right_elbow": [10], "left_hip": [13], "right_hip": [14],
-    "left_knee": [15], "right_knee": [16],
+    "pelvis": _SHOULDERS + ("left_hip", "right_hip"), "spine1": _SHOULDERS, "spine2": _SHOULDERS,
+    "spine3": _SHOULDERS, "chest": _SHOULDERS, "neck": _FACE, "head": _FACE,
+    "left_collar": ("left_shoulder",), "right_collar": ("right_shoulder",),
+    "left_shoulder": ("left_elbow",), "right_shoulder": ("right_elbow",),
+    "left_elbow": ("left_wrist",), "right_elbow": ("right_wrist",),
+    "left_hip": ("left_knee",), "right_hip": ("right_knee",),
+    "left_knee": ("left_ankle",), "right_knee": ("right_ankle",),
 }
 
 
 def joint_keypoints(joint_names: list[str]) -> list[list[int]]:
-    """For each joint name, the COCO-17 keypoints its rotation places (empty if none / unknown)."""
-    return [_JOINT_KEYPOINTS.get(n, []) for n in joint_names]
+    """For each joint name, the COCO-17 indices of the keypoints its rotation places (empty if
+    none or unknown)."""
+    return [[COCO17.index(k) for k in _JOINT_KEYPOINTS.get(n, ())] for n in joint_names]
 
 
 @dataclass
