@@ -134,13 +134,33 @@ def machine() -> dict:
 
     import torch
 
-    cpu = platform.processor() or platform.machine()
+    info = _proc_fields("/proc/cpuinfo", ("model name", "cpu family", "model", "stepping"))
+    memory = _proc_fields("/proc/meminfo", ("MemTotal",)).get("MemTotal")  # "24576000 kB"
+    return {
+        "cpu": info.get("model name") or platform.processor() or platform.machine(),
+        # A virtual machine's model name can be as bare as "AMD EPYC"; family / model / stepping
+        # tell its generations apart (family 25, model 17: Zen 4).
+        "cpu_id": "/".join(info[k] for k in ("cpu family", "model", "stepping") if k in info) or None,
+        "cores": os.cpu_count(),
+        "memory_gb": round(int(memory.split()[0]) / 2**20, 1) if memory else None,
+        "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
+    }
+
+
+def _proc_fields(path: str, keys: tuple[str, ...]) -> dict[str, str]:
+    """The first value of each of ``keys`` in a ``key : value`` file such as /proc/cpuinfo
+    (empty where the file is missing, e.g. macOS)."""
+    out: dict[str, str] = {}
     try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
+        with open(path) as f:
+            for line in f:
+                key, sep, value = line.partition(":")
+                key = key.strip()
+                if sep and key in keys and key not in out:
+                    out[key] = value.strip()
     except OSError:
         pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__, "torch_threads": torch.get_num_threads()}
+    return out
 
 
 def run_case(case: Case, work: Path) -> list[dict]:

@@ -6,10 +6,11 @@ import hashlib
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
-from multiply.bench import METRICS, background_load, cpu_sample, machine, render_table
+from multiply.bench import METRICS, _proc_fields, background_load, cpu_sample, machine, render_table
 from multiply.fetch import sha256_file
 
 
@@ -112,6 +113,15 @@ def test_rows_record_the_machine_and_the_scene_video(tmp_path):
     info = machine()
     assert isinstance(info["cpu"], str) and info["cpu"]
     assert info["cores"] >= 1 and info["torch_threads"] >= 1 and info["torch"]
+    if Path("/proc/cpuinfo").is_file():  # Linux: the generation and the memory are read too
+        assert info["cpu_id"].count("/") == 2 and info["memory_gb"] > 0
+
+
+def test_proc_fields_reads_the_first_value_of_each_key(tmp_path):
+    text = "processor\t: 0\nmodel name\t: AMD EPYC\nmodel\t\t: 17\nprocessor\t: 1\nmodel\t\t: 99\nflags : a b\n"
+    (tmp_path / "cpuinfo").write_text(text)
+    assert _proc_fields(str(tmp_path / "cpuinfo"), ("model name", "model", "stepping")) == {"model name": "AMD EPYC", "model": "17"}
+    assert _proc_fields(str(tmp_path / "missing"), ("model",)) == {}
     video = tmp_path / "video.mp4"
     data = bytes(range(256)) * 5000  # over one read block
     video.write_bytes(data)
