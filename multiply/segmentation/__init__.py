@@ -3,7 +3,9 @@
 ``make_segmenter("prompted")`` (the offline default: GrabCut refinement of mesh-mask, prior and
 point prompts) or ``make_segmenter("sam-onnx", encoder=..., decoder=...)`` (SAM / MobileSAM /
 SAM 2 ONNX exports). :func:`segment_people` segments every person of a frame and makes the masks
-disjoint by mesh depth; :func:`prompts_from_meshes` builds the prompts from rendered meshes.
+disjoint by mesh depth (and, with a :class:`ContactLineConfig`, moves the lines where people meet
+onto colour evidence, :func:`refine_contact_lines`); :func:`prompts_from_meshes` builds the prompts
+from rendered meshes.
 See ``docs/segmentation.md``.
 """
 
@@ -13,6 +15,7 @@ from dataclasses import fields
 
 from multiply.progress import MultiplyError
 from multiply.segmentation.base import Prompts, Segmentation, Segmenter
+from multiply.segmentation.contact_lines import ContactLineConfig, refine_contact_lines
 from multiply.segmentation.multi import prompts_from_meshes, resolve_overlaps, segment_people
 from multiply.segmentation.prompted import PromptedConfig, PromptedSegmenter
 
@@ -28,6 +31,8 @@ __all__ = [
     "segment_people",
     "resolve_overlaps",
     "prompts_from_meshes",
+    "ContactLineConfig",
+    "refine_contact_lines",
     "SEGMENTERS",
 ]
 

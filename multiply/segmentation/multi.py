@@ -7,11 +7,12 @@ mask, negative points = other people's keypoints outside the own mask plus a few
 background pixels (outside every mask), and ``exclude`` = the other people's mask pixels.
 
 :func:`segment_people` runs a segmenter once per person (one ``key`` for the frame, so a SAM
-embedding is computed once) and makes the masks disjoint with :func:`resolve_overlaps` (and, optionally, moves the lines between touching
-people onto colour evidence, :mod:`multiply.segmentation.contacts`): a pixel
+embedding is computed once) and makes the masks disjoint with :func:`resolve_overlaps`: a pixel
 claimed by several people goes to the claimant whose rendered mesh is nearest there
 (``depth[p]`` is person p's mesh depth, ``inf`` where the mesh is absent); where no claimant's
 mesh covers the pixel it goes to the claimant with the highest score (ties: lower index).
+Optionally it then moves the lines between touching people onto colour evidence
+(:mod:`multiply.segmentation.contact_lines`).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from multiply.segmentation.base import Prompts, Segmenter, mask_box
-from multiply.segmentation.contacts import ContactConfig, refine_contacts
+from multiply.segmentation.contact_lines import ContactLineConfig, refine_contact_lines
 
 __all__ = ["segment_people", "resolve_overlaps", "prompts_from_meshes"]
 
@@ -58,10 +59,10 @@ def segment_people(
     prompts: Sequence[Prompts],
     depth: np.ndarray | None = None,
     key: object | None = None,
-    contacts: ContactConfig | None = None,
+    contact_lines: ContactLineConfig | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(masks [P,H,W] bool, disjoint; scores [P] float)`` for the people of one frame; with
-    ``contacts``, the lines where people meet are then moved by colour (:func:`refine_contacts`)."""
+    ``contact_lines``, the lines where people meet are then moved by colour (:func:`refine_contact_lines`)."""
     h, w = np.asarray(image).shape[:2]
     if len(prompts) == 0:
         return np.zeros((0, h, w), dtype=bool), np.zeros(0, dtype=np.float64)
@@ -69,8 +70,8 @@ def segment_people(
     masks = np.stack([r.mask.astype(bool) for r in results])
     scores = np.array([r.score for r in results], dtype=np.float64)
     masks = resolve_overlaps(masks, scores, depth)
-    if contacts is not None:
-        masks = refine_contacts(image, masks, contacts)
+    if contact_lines is not None:
+        masks = refine_contact_lines(image, masks, contact_lines)
     return masks, scores
 
 

@@ -22,7 +22,7 @@ from multiply.export.marching import ExtractConfig, extract_sdf_grids, grid_to_m
 from multiply.fields.person import PersonFields
 from multiply.rendering.raster import rasterize
 from multiply.segmentation import Prompts, segment_people
-from multiply.segmentation.contacts import ContactConfig
+from multiply.segmentation.contact_lines import ContactLineConfig
 from multiply.segmentation.plate import BackgroundPlate, PlateConfig, cameras_static
 from multiply.training.bodies import BodyParams
 from multiply.training.data import SceneData
@@ -43,8 +43,8 @@ class PromptingConfig:
     # Static cameras: a background plate from the frames' uncovered pixels as a segmenter cue.
     plate: PlateConfig = field(default_factory=PlateConfig)
     # Where two people's masks meet, the line is moved onto colour evidence after the overlaps
-    # are resolved (multiply.segmentation.contacts; rounds=0: off).
-    contacts: ContactConfig = field(default_factory=ContactConfig)
+    # are resolved (multiply.segmentation.contact_lines; rounds=0: off).
+    contact_lines: ContactLineConfig = field(default_factory=ContactLineConfig)
 
 
 @dataclass
@@ -199,7 +199,7 @@ def segment_from_meshes(
         cue = None if plate is None else plate.cue(images[f], mesh_masks[f].any(0))
         plate_frames += cue is not None
         prompts = prompts_for_frame(mesh_masks[f], uv.numpy(), prior, cfg.keypoint_margin, cue)
-        masks, _ = segment_people(segmenter, images[f], prompts, depth=depth, key=f, contacts=cfg.contacts)
+        masks, _ = segment_people(segmenter, images[f], prompts, depth=depth, key=f, contact_lines=cfg.contact_lines)
         data.masks[f] = torch.from_numpy(masks)
         conf.append(float(np.mean([iou(mesh_masks[f][p], masks[p]) for p in range(data.persons)])))
     threshold = confidence_threshold(conf, cfg.reliable_iou)

@@ -8,7 +8,7 @@ ablation's row (c) (2-person hug) 5,471 of the final masks' person pixels over 3
 the wrong person, against 1,776 when the meshes came from ground-truth masks
 (docs/segmentation.md, *Where two people meet*).
 
-:func:`refine_contacts` moves such a line by colour. For each pair of people whose masks touch,
+:func:`refine_contact_lines` moves such a line by colour. For each pair of people whose masks touch,
 the *contested* pixels are those of either mask within one pixel of the other; each person's
 colour model is a k-nearest-neighbour density in CIELAB over a sample of their own pixels away
 from that strip (their core). A contested pixel changes hands when the log density ratio,
@@ -29,13 +29,13 @@ from scipy.spatial import cKDTree
 
 from multiply.segmentation.base import as_uint8_rgb
 
-__all__ = ["ContactConfig", "refine_contacts"]
+__all__ = ["ContactLineConfig", "refine_contact_lines"]
 
 _KERNEL = np.ones((3, 3), np.uint8)
 
 
 @dataclass
-class ContactConfig:
+class ContactLineConfig:
     """Colour re-decision of the pixels where two people's masks meet (``rounds = 0``: off)."""
 
     rounds: int = 3  # passes; each can move a boundary by one pixel
@@ -49,7 +49,7 @@ class ContactConfig:
 class _ColourModel:
     """k-nearest-neighbour colour density of one person's core pixels (CIELAB)."""
 
-    def __init__(self, colours: np.ndarray, cfg: ContactConfig, rng: np.random.Generator) -> None:
+    def __init__(self, colours: np.ndarray, cfg: ContactLineConfig, rng: np.random.Generator) -> None:
         if len(colours) > cfg.samples:
             colours = colours[rng.choice(len(colours), cfg.samples, replace=False)]
         self.k = min(cfg.neighbours, len(colours))
@@ -67,16 +67,16 @@ def _near(mask: np.ndarray) -> np.ndarray:
     return cv2.dilate(mask.astype(np.uint8), _KERNEL) > 0
 
 
-def refine_contacts(image: np.ndarray, masks: np.ndarray, cfg: ContactConfig | None = None) -> np.ndarray:
+def refine_contact_lines(image: np.ndarray, masks: np.ndarray, cfg: ContactLineConfig | None = None) -> np.ndarray:
     """Disjoint masks ``[P, H, W]`` with the lines between touching people moved onto colour
     evidence (a new array; ``image`` ``[H, W, 3]`` RGB, uint8 or float in [0, 1]). See the module docstring."""
-    cfg = cfg or ContactConfig()
+    cfg = cfg or ContactLineConfig()
     masks = np.asarray(masks, dtype=bool)
     P = masks.shape[0]
     if cfg.rounds <= 0 or P < 2:
         return masks.copy()
     if (masks.sum(axis=0) > 1).any():
-        raise ValueError("refine_contacts needs disjoint masks (resolve_overlaps first)")
+        raise ValueError("refine_contact_lines needs disjoint masks (resolve_overlaps first)")
     image = as_uint8_rgb(image)
     if image.shape[:2] != masks.shape[1:]:
         raise ValueError(f"image is {image.shape[:2]}, masks are {masks.shape[1:]}")

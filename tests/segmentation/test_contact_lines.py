@@ -1,4 +1,4 @@
-"""The colour re-decision of the lines where two people's masks meet (segmentation.contacts)."""
+"""The colour re-decision of the lines where two people's masks meet (segmentation.contact_lines)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 
 from multiply.segmentation import segment_people
 from multiply.segmentation.base import Prompts, Segmentation
-from multiply.segmentation.contacts import ContactConfig, refine_contacts
+from multiply.segmentation.contact_lines import ContactLineConfig, refine_contact_lines
 
 H, W = 48, 64
 
@@ -42,9 +42,9 @@ def test_a_misplaced_line_moves_onto_the_colour_edge_one_pixel_per_round():
     img, truth = _scene()
     masks = _shifted(truth, 2)
     assert _wrong(masks, truth) == 2 * 32
-    one = refine_contacts(img, masks, ContactConfig(rounds=1))
+    one = refine_contact_lines(img, masks, ContactLineConfig(rounds=1))
     assert _wrong(one, truth) == 32  # one round moves it by one pixel
-    three = refine_contacts(img, masks, ContactConfig(rounds=3))
+    three = refine_contact_lines(img, masks, ContactLineConfig(rounds=3))
     assert _wrong(three, truth) == 0
     assert not (three.sum(0) > 1).any()
 
@@ -52,15 +52,15 @@ def test_a_misplaced_line_moves_onto_the_colour_edge_one_pixel_per_round():
 def test_lines_between_look_alike_people_and_background_edges_are_kept():
     img, truth = _scene(right=(200, 50, 40))  # both people red: no colour evidence
     masks = _shifted(truth, 2)
-    np.testing.assert_array_equal(refine_contacts(img, masks), masks)
+    np.testing.assert_array_equal(refine_contact_lines(img, masks), masks)
     img, truth = _scene()
     lone = truth[:1].copy()  # one person: nothing to re-decide
     lone[0, 8:40, 32:35] = True  # even where its mask spills onto blue pixels
-    np.testing.assert_array_equal(refine_contacts(img, lone), lone)
+    np.testing.assert_array_equal(refine_contact_lines(img, lone), lone)
     # The person / background boundary is not touched: the people's outer edges stay put.
     masks = _shifted(truth, 2)
     masks[0, 8:40, 8:10] = True  # person 0 spills onto the background by two columns
-    out = refine_contacts(img, masks)
+    out = refine_contact_lines(img, masks)
     np.testing.assert_array_equal(out[0, :, :12], masks[0, :, :12])
     assert _wrong(out[:, :, 28:], truth[:, :, 28:]) == 0
 
@@ -68,16 +68,16 @@ def test_lines_between_look_alike_people_and_background_edges_are_kept():
 def test_off_and_bad_input():
     img, truth = _scene()
     masks = _shifted(truth, 2)
-    np.testing.assert_array_equal(refine_contacts(img, masks, ContactConfig(rounds=0)), masks)
+    np.testing.assert_array_equal(refine_contact_lines(img, masks, ContactLineConfig(rounds=0)), masks)
     small = truth.copy()
     small[0, 8:40, 10:32] = False
     small[0, 8:10, 10:12] = True  # a core too small for a colour model: that pair is left alone
-    np.testing.assert_array_equal(refine_contacts(img, small), small)
+    np.testing.assert_array_equal(refine_contact_lines(img, small), small)
     with pytest.raises(ValueError, match="disjoint"):
-        refine_contacts(img, np.stack([truth[0] | truth[1], truth[1]]))
-    np.testing.assert_array_equal(refine_contacts(img / 255.0, masks), refine_contacts(img, masks))
+        refine_contact_lines(img, np.stack([truth[0] | truth[1], truth[1]]))
+    np.testing.assert_array_equal(refine_contact_lines(img / 255.0, masks), refine_contact_lines(img, masks))
     with pytest.raises(ValueError, match="masks are"):
-        refine_contacts(img[:-1], masks)
+        refine_contact_lines(img[:-1], masks)
 
 
 class _MeshPrompt:
@@ -96,5 +96,5 @@ def test_segment_people_moves_the_line_when_asked():
     prompts = [Prompts(mask=m) for m in masks]
     plain, _ = segment_people(_MeshPrompt(), img, prompts)
     np.testing.assert_array_equal(plain, masks)
-    moved, _ = segment_people(_MeshPrompt(), img, prompts, contacts=ContactConfig())
+    moved, _ = segment_people(_MeshPrompt(), img, prompts, contact_lines=ContactLineConfig())
     assert _wrong(moved, truth) == 0
