@@ -46,6 +46,12 @@ class PlateConfig:
 
     enabled: bool = True
     exclude_px: int = 4  # people's masks are grown by this before a pixel counts as uncovered
+    # Pixels that no frame uncovers by ``exclude_px`` (next to people who hardly move) take their
+    # plate from the frames that uncover them by these smaller margins, tried in order. Off by
+    # default: (2, 1) lifted the raw 3-person hug's seg IoU 0.852 -> 0.877 but lowered the
+    # 2-person hug's (row (c) 0.902 -> 0.893 / 0.906 -> 0.886 on seeds 0 / 1; raw 0.828 -> 0.822),
+    # docs/segmentation.md, *Background plate*.
+    fallback_px: tuple[int, ...] = ()
     min_frames: int = 3  # uncovered frames a pixel needs to have a plate value
     max_residual: float = 8.0  # frames whose uncovered pixels differ more (median) get no cue
     spread_k: float = 2.0  # the cue is the difference minus this times the pixel's own spread (0: off)
@@ -69,6 +75,11 @@ class BackgroundPlate:
         cfg = config or PlateConfig()
         free = np.stack([_uncovered(m, cfg.exclude_px) for m in people])
         known = free.sum(0) >= cfg.min_frames
+        for px in cfg.fallback_px:  # each tier fills only what the wider margins left unknown
+            tier = np.stack([_uncovered(m, px) for m in people])
+            fill = ~known & (tier.sum(0) >= cfg.min_frames)
+            free[:, fill] = tier[:, fill]
+            known |= fill
         stack = np.where(free[..., None], images.astype(np.float32), np.nan)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: unknown pixels

@@ -71,6 +71,28 @@ def test_pixels_never_uncovered_are_unknown():
     assert np.isnan(plate.difference(frames_still[0])[masks[0]]).all()
 
 
+def test_a_person_who_hardly_moves_still_gets_a_plate_around_them():
+    """People who barely move (a hug) leave the ring within ``exclude_px`` of their masks covered
+    in every frame; the fallback margins give that ring its backdrop from the frames that uncover
+    it by less, and leave the pixels inside every frame's mask unknown."""
+    _, masks, back = clip()
+    shifts = [-2, -1, 0, 1, 2, 1, 0, -1]  # a sway of a couple of pixels
+    still = np.stack([np.roll(masks[3], s, axis=1) for s in shifts])
+    frames = np.repeat(back[None], F, axis=0)
+    frames[still] = [40, 60, 190]
+    dist = cv2.distanceTransform((~still.any(0)).astype(np.uint8), cv2.DIST_L2, 3)
+    ring = (dist > 0) & (dist <= 4)  # outside every frame's person, within exclude_px of one
+    wide = BackgroundPlate.estimate(frames, still, PlateConfig(exclude_px=4, fallback_px=()))
+    tiered = BackgroundPlate.estimate(frames, still, PlateConfig(exclude_px=4, fallback_px=(2, 1)))
+    assert wide.known[ring].mean() < 0.5
+    assert tiered.known[ring].mean() > 0.9
+    assert tiered.known[wide.known].all()
+    assert np.array_equal(tiered.image[wide.known], wide.image[wide.known])  # the wide margin's values stand
+    err = np.abs(tiered.image - back.astype(np.float32)).max(-1)
+    assert err[ring & tiered.known].max() == 0  # the ring's plate is the backdrop, not the person
+    assert not tiered.known[still.all(0)].any()  # covered in every frame: still unknown
+
+
 def test_a_moved_camera_gets_no_cue():
     frames, masks, _ = clip()
     people = np.stack([prompt_mask(m) for m in masks])
