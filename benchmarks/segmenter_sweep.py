@@ -10,7 +10,7 @@ Prints the mean per-person IoU against the ground-truth instance masks of the pr
 and of the segmenter with the default and each ``--variant`` of :class:`PromptedConfig`.
 
     python benchmarks/segmenter_sweep.py --scene /work/bench/2p_hug_static_32f_256px \\
-        --recon RUN_DIR [--variant erode=0] [--variant erode=0,core=0.03] [--every 2] [--plate]
+        --recon RUN_DIR [--variant erode=0] [--variant erode=0,core=0.03] [--every 2] [--plate] [--contact-lines]
 
 ``--plate`` repeats every setting with the static camera's background-plate cue
 (:mod:`multiply.segmentation.plate`), the plate estimated from the run's mesh masks, once as the
@@ -28,7 +28,7 @@ import torch
 from PIL import Image
 
 from multiply.evaluation.loaders import load_cameras
-from multiply.segmentation import make_segmenter, segment_people
+from multiply.segmentation import ContactLineConfig, make_segmenter, segment_people
 from multiply.segmentation.plate import BackgroundPlate, PlateConfig
 from multiply.segmentation.prompted import PromptedConfig
 from multiply.training.prompting import iou, prompts_for_frame
@@ -52,6 +52,9 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=2, help="use every n-th optimised frame")
     ap.add_argument("--video", action="store_true",
                     help="segment the decoded video.mp4 frames (what a run sees) instead of gt/images/*.png")
+    ap.add_argument("--contact-lines", action="store_true",
+                    help="re-decide the lines between touching people by colour, as the pipeline does "
+                         "(PromptingConfig.contact_lines); without it the figures are GrabCut's alone")
     ap.add_argument("--plate", action="store_true",
                     help="also run every setting with the background-plate cue (plate from the run's mesh masks)")
     args = ap.parse_args()
@@ -101,7 +104,8 @@ def main() -> None:
                     uv, _ = cams[i].project(torch.as_tensor(poses["keypoints"][i], dtype=torch.float32))
                     kp = uv.numpy()
                 cue = None if plate is None else plate.cue(image, mesh.any(0))
-                masks, _ = segment_people(segmenter, image, prompts_for_frame(mesh, kp, None, 2, cue), key=f)
+                masks, _ = segment_people(segmenter, image, prompts_for_frame(mesh, kp, None, 2, cue), key=f,
+                                          contact_lines=ContactLineConfig() if args.contact_lines else None)
             scores += [iou(masks[p], gt == p + 1) for p in range(P)]
         print(f"{name:<30} IoU vs gt {np.mean(scores):.3f}   ({time.perf_counter() - t0:.0f} s, {len(scores)} person-frames)")
 
