@@ -65,11 +65,16 @@ SUITES: dict[str, list[Case]] = {
         Case(_scene(3, "hug"), 3, "hug", "raw video (perception, true focal)", raw=True),
     ],
 }
+# What more compute buys: the engine row at the `standard` preset (4000 steps of 2048 rays, finer
+# fields and meshes) against `preview`'s 600 of 1024, on the same scene and masks.
+SUITES["presets"] = [
+    Case(_scene(2, "hug"), 2, "hug", "engine (GT masks), standard preset", ENGINE_ONLY, preset="standard"),
+]
 # The ablation again with other run seeds (same scene, new initial-body noise and training
 # randomness): on seed 0 alone the rows differ by about as much as one seed differs from another.
 SEEDS = (1, 2)
 SUITES["ablation-seeds"] = [replace(c, run_seed=s) for s in SEEDS for c in SUITES["ablation"]]
-SUITES["all"] = SUITES["engine"] + SUITES["ablation"] + SUITES["ablation-seeds"] + SUITES["raw"]
+SUITES["all"] = SUITES["engine"] + SUITES["ablation"] + SUITES["ablation-seeds"] + SUITES["raw"] + SUITES["presets"]
 
 METRICS = ("v_iou", "chamfer_cm", "p2s_cm", "nc", "psnr", "ssim", "lpips", "mpjpe_mm", "mve_mm", "cd_mm", "pcdr",
            "interpenetration_l", "seg_iou", "mesh_seg_iou")

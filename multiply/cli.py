@@ -197,7 +197,9 @@ def build_parser() -> argparse.ArgumentParser:
     a.set_defaults(func=_assets)
 
     b = sub.add_parser("bench", help="run a synthetic benchmark suite and write the results table")
-    b.add_argument("--suite", choices=["engine", "ablation", "ablation-seeds", "raw", "all"], default="engine")
+    from multiply.bench import SUITES  # light: the suites are data, torch loads only when one runs
+
+    b.add_argument("--suite", choices=list(SUITES), default="engine")
     b.add_argument("--work", default="benchmarks/out")
     b.add_argument("--results", default="benchmarks/results.json")
     b.add_argument("--table", default="docs/benchmarks.md")
