@@ -8,7 +8,10 @@ per-frame state (posing, nearest-vertex lookups), the coarse no-gradient surface
 gradient pass (inverse skinning + fields), compositing + background, losses (incl. eikonal),
 backward, and the optimiser steps. Prints milliseconds per step and the share of each phase.
 As in a run after its body fit, the shape is frozen (``Preset.keep_fitted_shape``) unless
-``--train-shape`` is given.
+``--train-shape`` is given. Every frame's nearest-vertex grids are built before the timed steps:
+a real run builds them on a frame's first visit and rebuilds them only when the body has moved
+(90 builds in a 600-step preview run on the 2-person hug, about 7 s in all), so a short profile
+that built them on the way would charge "frame state" with a third of the step.
 """
 
 from __future__ import annotations
@@ -64,6 +67,9 @@ def main() -> int:
         return t
 
     scene.train()
+    with torch.no_grad():
+        for f in range(data.frames):
+            scene.frame_state(f)  # the steady state of a run: every frame's nearest grids built
     for i in range(args.steps + 3):
         if i == 3:  # warm-up steps excluded
             times.clear()
