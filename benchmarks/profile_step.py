@@ -30,6 +30,8 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--train-shape", action="store_true", help="optimise the body shape too")
+    ap.add_argument("--ops", type=int, default=0, metavar="N",
+                    help="also print the N operators with the most self CPU time (torch.profiler)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -70,10 +72,13 @@ def main() -> int:
     with torch.no_grad():
         for f in range(data.frames):
             scene.frame_state(f)  # the steady state of a run: every frame's nearest grids built
+    profiler = torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) if args.ops else None
     for i in range(args.steps + 3):
         if i == 3:  # warm-up steps excluded
             times.clear()
             start = time.perf_counter()
+            if profiler is not None:
+                profiler.__enter__()
         t = time.perf_counter()
         frame = int(torch.randint(data.frames, (1,), generator=trainer.generator))
         scene.bodies.set_trainable(poses=True, shape=args.train_shape)
@@ -111,10 +116,15 @@ def main() -> int:
         trainer.opt_frames.step(torch.tensor([frame]))
         lap("optimiser steps", t)
     total = time.perf_counter() - start
+    if profiler is not None:
+        profiler.__exit__(None, None, None)
     print(f"{args.steps} joint steps, {preset.trainer.rays} rays, {data.persons} people, {args.threads} thread(s): "
           f"{1000 * total / args.steps:.0f} ms per step")
     for name, sec in sorted(times.items(), key=lambda kv: -kv[1]):
         print(f"  {name:45s} {1000 * sec / args.steps:7.1f} ms  {100 * sec / total:5.1f} %")
+    if profiler is not None:
+        print("(the profiler's own overhead inflates the step time above)")
+        print(profiler.key_averages().table(sort_by="self_cpu_time_total", row_limit=args.ops))
     return 0
 
 

@@ -66,7 +66,7 @@ SUITES: dict[str, list[Case]] = {
     ],
 }
 # What more compute buys: the engine row at the `standard` preset (4000 steps of 2048 rays, finer
-# fields and meshes) against `preview`'s 600 of 1024, on the same scene and masks.
+# fields and meshes) against `preview`'s 1200 of 512, on the same scene and masks.
 SUITES["presets"] = [
     Case(_scene(2, "hug"), 2, "hug", "engine (GT masks), standard preset", ENGINE_ONLY, preset="standard"),
 ]
