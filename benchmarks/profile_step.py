@@ -1,6 +1,6 @@
 """Per-iteration time breakdown of one training step of the preview preset.
 
-    python benchmarks/profile_step.py SCENE_DIR [--steps 30] [--threads 1] [--train-shape]
+    python benchmarks/profile_step.py SCENE_DIR [--steps 30] [--threads 1] [--train-shape] [--rays N] [--ops N]
 
 SCENE_DIR is a ``multiply synth`` output. Builds the preview scene from the ground truth
 (default init noise), then times the phases of ``Trainer.train_step`` for the joint stage:
@@ -17,6 +17,7 @@ that built them on the way would charge "frame state" with a third of the step.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -30,6 +31,7 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--train-shape", action="store_true", help="optimise the body shape too")
+    ap.add_argument("--rays", type=int, default=None, help="rays per step (default: the preview preset's)")
     ap.add_argument("--ops", type=int, default=0, metavar="N",
                     help="also print the N operators with the most self CPU time (torch.profiler)")
     args = ap.parse_args()
@@ -51,6 +53,8 @@ def main() -> int:
     from multiply.video.decode import decode
 
     preset = get_preset("preview")
+    if args.rays:
+        preset.trainer = dataclasses.replace(preset.trainer, rays=args.rays)
     decoded = decode(args.scene / "video.mp4", preset.max_frames, preset.max_side)
     images = torch.from_numpy(decoded.frames)
     H, W = images.shape[1:3]
