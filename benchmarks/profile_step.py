@@ -82,7 +82,7 @@ def main() -> int:
             times.clear()
             start = time.perf_counter()
             if profiler is not None:
-                profiler.__enter__()
+                profiler.start()
         t = time.perf_counter()
         frame = int(torch.randint(data.frames, (1,), generator=trainer.generator))
         scene.bodies.set_trainable(poses=True, shape=args.train_shape)
@@ -121,7 +121,7 @@ def main() -> int:
         lap("optimiser steps", t)
     total = time.perf_counter() - start
     if profiler is not None:
-        profiler.__exit__(None, None, None)
+        profiler.stop()
     print(f"{args.steps} joint steps, {preset.trainer.rays} rays, {data.persons} people, {args.threads} thread(s): "
           f"{1000 * total / args.steps:.0f} ms per step")
     for name, sec in sorted(times.items(), key=lambda kv: -kv[1]):

@@ -58,7 +58,7 @@ def get_preset(name: str) -> Preset:
             # 1200 steps of 512 rays: the same rays as 600 of 1024, twice the pose and field
             # updates. Session 27, 2-person hug, GT masks, 1 thread, seeds 0 / 1: V-IoU 0.717 /
             # 0.695 -> 0.724 / 0.713, MPJPE 19.8 / 21.4 -> 19.1 / 20.8 mm, NC and PSNR level,
-            # about 1.1x the time. The tri-plane at 128 added +0.005 V-IoU but cost NC 0.01-0.03
+            # about 1.1x the time. The tri-plane at 128 added +0.002-0.005 V-IoU but cost NC 0.01-0.03
             # and 1.2x the time (docs/design.md, *Meshes*).
             trainer=TrainerConfig(steps=1200, rays=512),
             extract=ExtractConfig(coarse=32, fine=128),
