@@ -419,18 +419,19 @@ def _final_segmentation(scene, people, data, preset, opts: ReconstructOptions, s
 
 
 def _register_prompting(trainer, scene, data, preset, opts: ReconstructOptions) -> None:
-    """The re-prompting hook: every ``refresh_every`` steps, new masks and reliable frames."""
-    if not _uses_segmenter(opts) or not opts.prompting or not preset.prompting.refresh_every:
+    """The re-prompting hook: at :func:`refresh_steps`, new masks and reliable frames."""
+    if not _uses_segmenter(opts) or not opts.prompting or not preset.prompting.refreshes:
         return
     from multiply.segmentation import make_segmenter
-    from multiply.training.prompting import refresh_masks
+    from multiply.training.prompting import refresh_masks, refresh_steps
 
     segmenter = make_segmenter(opts.segmenter)
     cfg = preset.prompting
     total = trainer.schedule.total_steps
+    steps = set(refresh_steps(trainer.schedule, cfg.refreshes))
 
     def hook(step: int, stage) -> None:
-        if step == 0 or step % cfg.refresh_every or stage.mode != "render":
+        if step not in steps:
             return
         source = "learned" if step >= cfg.learned_after * total else "body"
         record = refresh_masks(scene, data, segmenter, source, cfg, step)

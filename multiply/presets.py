@@ -70,6 +70,7 @@ def get_preset(name: str) -> Preset:
             trainer=TrainerConfig(steps=4000, rays=2048),
             extract=ExtractConfig(coarse=32, fine=192),
             sdf_resolution=96,
+            prompting=PromptingConfig(refreshes=10),
         )
     if name == "quality":
         return Preset(
@@ -80,6 +81,8 @@ def get_preset(name: str) -> Preset:
             trainer=TrainerConfig(steps=12000, rays=4096),
             extract=ExtractConfig(coarse=48, fine=256),
             sdf_resolution=128,
+            # The official code re-prompts every 50 of its ~1000 epochs: about 20 rounds.
+            prompting=PromptingConfig(refreshes=20),
         )
     from multiply.progress import MultiplyError
 

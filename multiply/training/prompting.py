@@ -1,6 +1,6 @@
 """Progressive prompting and confidence (paper sections 3.3 and 3.4).
 
-Every ``refresh_every`` steps the current people are meshed, posed to every frame and
+``refreshes`` times during training (after the warm-up, then evenly spaced: :func:`refresh_steps`) the current people are meshed, posed to every frame and
 rasterised with occlusion between them (M_mesh); the segmenter is prompted with those masks,
 boxes, positive points (the person's projected keypoints inside its own mask and outside the
 others') and negative points (the other people's keypoints outside its mask); its masks
@@ -27,13 +27,17 @@ from multiply.segmentation.plate import BackgroundPlate, PlateConfig, cameras_st
 from multiply.training.bodies import BodyParams
 from multiply.training.data import SceneData
 from multiply.training.model import LayeredScene
+from multiply.training.schedule import Schedule
 
 
 @dataclass
 class PromptingConfig:
     """When and how the segmenter is re-prompted."""
 
-    refresh_every: int = 200  # steps between refreshes (0: never)
+    # Re-prompting rounds during training (0: never). A count, not a period, so that a preset
+    # with more steps does not silently pay for more rounds: each round meshes and segments
+    # every frame (about 8 s on the 2-person preview hug).
+    refreshes: int = 3
     learned_after: float = 0.2  # fraction of training after which prompts use the learned meshes
     extract: ExtractConfig = field(default_factory=lambda: ExtractConfig(coarse=24, fine=64))
     keypoint_margin: int = 2  # px a keypoint must lie inside its own mask to be a positive point
@@ -134,6 +138,26 @@ def confidence_threshold(confidence: list[float], reliable_iou: float | None = N
     well no frame is frozen."""
     median = float(np.median(confidence))
     return median if reliable_iou is None else min(median, reliable_iou)
+
+
+def refresh_steps(schedule: Schedule, refreshes: int) -> list[int]:
+    """The global steps at which to re-prompt: the first when the warm-up (the first stage)
+    ends, so that the confidence-guided stages start from fresh confidences, the others evenly
+    spaced over the rest of training. A step inside a contact stage moves to the next
+    volume-rendering step (dropped when there is none).
+
+    A pure function of the schedule, so a resumed run re-prompts at the same steps.
+    """
+    total = schedule.total_steps
+    start = max(1, schedule.stages[0].steps) if len(schedule.stages) > 1 else 1
+    out: list[int] = []
+    for k in range(refreshes):
+        step = start + round((total - start) * k / refreshes)
+        while step < total and schedule.stages[schedule.locate(step)[0]].mode != "render":
+            step += 1
+        if step < total and step not in out:
+            out.append(step)
+    return out
 
 
 def refresh_masks(scene: LayeredScene, data: SceneData, segmenter, source: str, cfg: PromptingConfig, step: int) -> Refresh:

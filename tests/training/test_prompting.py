@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from multiply.training.prompting import confidence_threshold
+from multiply.training.prompting import confidence_threshold, refresh_steps
+from multiply.training.schedule import Schedule, Stage, multiply_schedule
 
 
 def test_median_threshold_marks_half_the_frames_unreliable():
@@ -13,6 +14,21 @@ def test_median_threshold_marks_half_the_frames_unreliable():
     t = confidence_threshold(conf)
     assert t == pytest.approx(0.875)
     assert sum(c >= t for c in conf) == 2
+
+
+def test_refresh_steps_start_after_warmup_skip_contact_stages_and_do_not_grow_with_steps():
+    # 1200 steps and two 60-step contact stages: warm-up 200, contact at 333-393 and 660-720.
+    schedule = multiply_schedule(1200, contact_steps=60)
+    assert refresh_steps(schedule, 3) == [200, 573, 947]
+    assert len(refresh_steps(multiply_schedule(4800, contact_steps=60), 3)) == 3
+    assert refresh_steps(schedule, 0) == []
+    # A target that lands in a contact stage waits for the next rendering step (both targets
+    # land on step 20 here, which re-prompts once).
+    stages = Schedule([Stage("warmup", 10), Stage("contact", 10, mode="contact"), Stage("joint", 10)])
+    assert refresh_steps(stages, 2) == [20]
+    # Nothing to render after the target: dropped, never a step past the end.
+    tail = Schedule([Stage("warmup", 10), Stage("contact", 10, mode="contact")])
+    assert refresh_steps(tail, 2) == []
 
 
 def test_reliable_iou_caps_the_median():
