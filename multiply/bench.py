@@ -321,6 +321,37 @@ def _seed_tables(rows: list[dict]) -> list[str]:
             better = sum((x < 0) if k in LOWER_IS_BETTER else (x > 0) for x in d)
             cells.append(f"{_stats(d)} ({better}/{len(d)})" if d else "—")
         lines.append(f"| {_short(hi)} vs {_short(lo)} | " + " | ".join(cells) + " |")
+    return lines + _cost_table(rows, by, seeds)
+
+
+def _cost_table(rows: list[dict], by: dict, seeds: list[int]) -> list[str]:
+    """Wall time of each ablation row per seed as a multiple of row (a), the engine on the same
+    segmented input, and of the GT-mask engine row (seed 0 only): the learning schemes' cost
+    (#4 asks for the full run at most 1.5x the engine alone). A ratio is marked * where either
+    row ran beside other load and ‡ where the two ran on different machines: neither is a
+    like-for-like time."""
+    scene = SUITES["ablation"][0].scene
+    a, *rest = [c.method for c in SUITES["ablation"]]
+    engine_method = SUITES["engine"][0].method
+    engine = next((r for r in rows if r["scene"] == scene and r["method"] == engine_method
+                   and r.get("run_seed", 0) == 0), None)
+
+    def ratio(x: dict | None, y: dict | None) -> str:
+        if x is None or y is None or not x.get("wall_s") or not y.get("wall_s"):
+            return "—"
+        loaded = any((r.get("background_load_cores") or 0) > BUSY_CORES for r in (x, y))
+        elsewhere = x.get("machine") != y.get("machine")
+        return f"{x['wall_s'] / y['wall_s']:.2f}{'*' if loaded else ''}{'‡' if elsewhere else ''}"
+
+    lines = ["", "Wall time as a multiple of row (a) (the engine on the same segmented input) and, for seed 0, "
+             "of the GT-mask engine row; * where a row ran beside other load, ‡ where the two rows ran on "
+             "different machines.", "",
+             "| seed | " + " | ".join(f"{_short(m)} / (a)" for m in rest) + f" | {_short(rest[-1])} / engine |",
+             "|---" * (len(rest) + 2) + "|"]
+    for s in seeds:
+        cells = [ratio(by.get((m, s)), by.get((a, s))) for m in rest]
+        cells.append(ratio(by.get((rest[-1], s)), engine) if s == 0 else "—")
+        lines.append(f"| {s} | " + " | ".join(cells) + " |")
     return lines
 
 

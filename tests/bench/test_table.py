@@ -72,6 +72,27 @@ def test_seed_tables_give_mean_sd_and_paired_changes():
     assert sum(x.startswith(f"| {scene} | {methods[1]} |") for x in main) == 1
 
 
+def test_cost_table_gives_each_row_as_a_multiple_of_a_and_flags_unlike_times():
+    from multiply.bench import SUITES
+
+    scene = SUITES["ablation"][0].scene
+    a, b, c = [x.method for x in SUITES["ablation"]]
+    here, there = {"cpu": "here"}, {"cpu": "there"}
+    walls = {0: (200.0, 250.0, 300.0), 1: (200.0, 220.0, 260.0)}
+    rows = []
+    for seed, ws in walls.items():
+        for method, w in zip((a, b, c), ws, strict=True):
+            row = {**_row(method, 0.7), "scene": scene, "run_seed": seed, "wall_s": w, "machine": here}
+            rows.append(row)
+    rows[4]["background_load_cores"] = 1.0  # seed 1's (b) shared the cores
+    rows.append({**_row(SUITES["engine"][0].method, 0.7), "scene": scene, "run_seed": 0, "wall_s": 150.0,
+                 "machine": there})
+    lines = render_table(rows).splitlines()
+    assert "| seed | (b) / (a) | (c) / (a) | (c) / engine |" in lines
+    assert "| 0 | 1.25 | 1.50 | 2.00‡ |" in lines  # the engine row ran on another machine
+    assert "| 1 | 1.10* | 1.30 | — |" in lines  # no engine row for seed 1
+
+
 def test_seed_tables_absent_with_one_seed():
     assert "## Ablation over run seeds" not in render_table([_row("initial bodies", 0.4)])
 
