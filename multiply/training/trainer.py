@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -60,6 +61,20 @@ class TrainResult:
 
 
 StepHook = Callable[[int, Stage], None]
+
+
+@contextmanager
+def _without_gradients(params: list[Tensor]) -> Iterator[None]:
+    """Autograd records no gradient for ``params`` inside (gradients still flow through them to
+    other leaves); their ``requires_grad`` flags are restored on exit."""
+    flags = [p.requires_grad for p in params]
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p, flag in zip(params, flags, strict=True):
+            p.requires_grad_(flag)
 
 
 class Trainer:
@@ -136,25 +151,32 @@ class Trainer:
         frame = int(torch.randint(self.data.frames, (1,), generator=self.generator))
         frames = [frame]
         self.scene.bodies.set_trainable(stage.poses, stage.shape)
-        if stage.mode == "contact":
-            from multiply.training.contact import contact_terms
-
-            if stage.frames > 1:  # distinct frames, the drawn one first
-                rest = torch.randperm(self.data.frames, generator=self.generator).tolist()
-                frames += [f for f in rest if f != frame][: stage.frames - 1]
-            terms = contact_terms(self.scene, self.data, frames, self.generator)
-        else:
-            batch = self.sampler.sample(frame, self.generator, self.device)
-            state = self.scene.frame_state(frame)
-            out = self.scene.render(frame, batch.origins, batch.dirs, state, self.generator)
-            terms = self._losses(batch, out, state, weights)
-        loss = sum(getattr(weights, k) * v for k, v in terms.items() if getattr(weights, k) != 0.0)
+        unreliable = stage.alternate and self.reliable is not None and not bool(self.reliable[frame])
+        step_fields = stage.fields and stage.mode == "render" and not unreliable
         self.opt_fields.zero_grad(set_to_none=True)
         self.opt_body.zero_grad(set_to_none=True)
         self.opt_frames.zero_grad()
-        loss.backward()
-        unreliable = stage.alternate and self.reliable is not None and not bool(self.reliable[frame])
-        if stage.fields and stage.mode == "render" and not unreliable:
+        # A step that will not move the fields (a contact step, an unreliable frame of the
+        # alternation) builds no graph to their parameters: gradients still reach the bodies
+        # through the sample positions, and the field-only regularisers are skipped, which makes
+        # such a step about a third cheaper without changing what it updates.
+        with _without_gradients([] if step_fields else self._field_params):
+            if stage.mode == "contact":
+                from multiply.training.contact import contact_terms
+
+                if stage.frames > 1:  # distinct frames, the drawn one first
+                    rest = torch.randperm(self.data.frames, generator=self.generator).tolist()
+                    frames += [f for f in rest if f != frame][: stage.frames - 1]
+                terms = contact_terms(self.scene, self.data, frames, self.generator)
+            else:
+                batch = self.sampler.sample(frame, self.generator, self.device)
+                state = self.scene.frame_state(frame)
+                out = self.scene.render(frame, batch.origins, batch.dirs, state, self.generator)
+                terms = self._losses(batch, out, state, weights, fields=step_fields)
+            loss = self._total(terms, weights)
+            if loss.requires_grad:
+                loss.backward()
+        if step_fields:
             self.opt_fields.step()
         if stage.shape:
             self.opt_body.step()
@@ -164,7 +186,18 @@ class Trainer:
         result["loss"] = float(loss.detach())
         return result
 
-    def _losses(self, batch: RayBatch, out, state: FrameState, w: LossWeights) -> dict[str, Tensor]:
+    @property
+    def _field_params(self) -> list[Tensor]:
+        return [p for group in self.opt_fields.param_groups for p in group["params"]]
+
+    @staticmethod
+    def _total(terms: dict[str, Tensor], weights: LossWeights) -> Tensor:
+        return sum(getattr(weights, k) * v for k, v in terms.items() if getattr(weights, k) != 0.0)
+
+    def _losses(self, batch: RayBatch, out, state: FrameState, w: LossWeights, fields: bool = True) -> dict[str, Tensor]:
+        """The render step's loss terms. ``fields=False`` (the step will not update the fields)
+        leaves out the terms that reach nothing else: eikonal, in-shape and TV (the pose code
+        enters the SDF detached, so they never reach a pose)."""
         scene = self.scene
         bodies = scene.bodies
         terms: dict[str, Tensor] = {
@@ -172,6 +205,29 @@ class Trainer:
             "mask": losses.mask_l1(out.opacity, batch.masks),
             "opacity": losses.opacity_bce(out.opacity),
         }
+        if fields:
+            terms.update(self._field_terms(state, w))
+        if w.overlap and len(state.canonical.vertices) > 1:
+            from multiply.training.contact import overlap_term
+
+            terms["overlap"] = overlap_term(scene, state, self.generator)
+        if bodies.pose.requires_grad and self.data.keypoints is not None and w.keypoints:
+            cam = self.data.cameras[batch.frame].to(self.device)
+            uv, _ = cam.project(state.body.keypoints)
+            target = self.data.keypoints[batch.frame].to(self.device)
+            rho = 0.05 * max(self.data.width, self.data.height)
+            terms["keypoints"] = losses.keypoints_2d(uv, target, rho)
+        if bodies.pose.requires_grad:
+            terms["temporal"] = losses.temporal_smoothness(bodies.pose, bodies.translation)
+            terms["pose_prior"] = losses.pose_prior(bodies.pose, bodies.init_pose)
+            terms["translation_prior"] = losses.translation_prior(bodies.translation, bodies.init_translation)
+            terms["shape_prior"] = losses.shape_prior(bodies.shape, bodies.init_shape)
+        return terms
+
+    def _field_terms(self, state: FrameState, w: LossWeights) -> dict[str, Tensor]:
+        """Regularisers of the fields alone: eikonal near the body surface, in-shape, TV."""
+        scene = self.scene
+        terms: dict[str, Tensor] = {}
         canon = state.canonical.vertices.detach()
         P, V, _ = canon.shape
         idx = torch.randint(V, (self.config.eikonal_points,), generator=self.generator).to(canon.device)
@@ -184,23 +240,8 @@ class Trainer:
             body_sdf = scene.fields.body_sdf(inside)
             sdf = scene.fields.sdf(inside, state.pose_code)
             terms["in_shape"] = losses.in_shape(torch.where(body_sdf < -0.02, sdf, torch.zeros_like(sdf)))
-        if w.overlap and P > 1:
-            from multiply.training.contact import overlap_term
-
-            terms["overlap"] = overlap_term(scene, state, self.generator)
         if w.tv:
             terms["tv"] = scene.fields.encoding.tv_loss()
-        if bodies.pose.requires_grad and self.data.keypoints is not None and w.keypoints:
-            cam = self.data.cameras[batch.frame].to(self.device)
-            uv, _ = cam.project(state.body.keypoints)
-            target = self.data.keypoints[batch.frame].to(self.device)
-            rho = 0.05 * max(self.data.width, self.data.height)
-            terms["keypoints"] = losses.keypoints_2d(uv, target, rho)
-        if bodies.pose.requires_grad:
-            terms["temporal"] = losses.temporal_smoothness(bodies.pose, bodies.translation)
-            terms["pose_prior"] = losses.pose_prior(bodies.pose, bodies.init_pose)
-            terms["translation_prior"] = losses.translation_prior(bodies.translation, bodies.init_translation)
-            terms["shape_prior"] = losses.shape_prior(bodies.shape, bodies.init_shape)
         return terms
 
     def save_checkpoint(self) -> None:

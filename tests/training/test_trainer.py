@@ -441,3 +441,30 @@ def test_the_overlap_weight_adds_the_term_to_a_rendering_step(body):
         cfg = dataclasses.replace(TRAIN, steps=1, weights=LossWeights(overlap=w))
         runs[w] = Trainer(_scene(data, body), data, cfg, None).fit().history[-1]
     assert "overlap" not in runs[0.0] and runs[1.0]["overlap"] > 0
+
+
+def test_an_unreliable_frame_moves_its_pose_by_the_same_gradient_and_no_field(data, body):
+    """Confidence-guided alternation: a step on an unreliable frame builds no graph to the field
+    parameters (no field gradient, no field moves) and skips the field-only regularisers, yet
+    hands the pose exactly the gradient a full step on the same rays computes."""
+    from multiply.training.schedule import Schedule, Stage
+
+    schedule = Schedule([Stage("alternate", 1, fields=True, poses=True, alternate=True)])
+    cfg = dataclasses.replace(TRAIN, schedule=schedule)
+    grads, fields_moved, terms = {}, {}, {}
+    for reliable in (True, False):
+        scene = _scene(data, body)
+        trainer = Trainer(scene, data, cfg, None)
+        trainer.reliable = torch.full((data.frames,), reliable)
+        before = [p.detach().clone() for p in scene.fields.parameters()]
+        flags = [p.requires_grad for p in trainer._field_params]
+        terms[reliable] = trainer.train_step(schedule.stages[0])
+        grads[reliable] = scene.bodies.pose.grad.clone()
+        fields_moved[reliable] = any(not torch.equal(a, b) for a, b in zip(before, scene.fields.parameters(), strict=True))
+        if not reliable:
+            assert all(p.grad is None for p in trainer._field_params)
+            assert [p.requires_grad for p in trainer._field_params] == flags  # restored after the step
+    assert fields_moved[True] and not fields_moved[False]
+    assert "eikonal" in terms[True] and "eikonal" not in terms[False]
+    assert grads[True].abs().amax() > 0
+    torch.testing.assert_close(grads[False], grads[True], rtol=1e-4, atol=1e-8)
