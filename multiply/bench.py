@@ -324,6 +324,9 @@ def _seed_tables(rows: list[dict]) -> list[str]:
     return lines + _cost_table(rows, by, seeds)
 
 
+WARMUP = "warmup"  # the first stage of every preview schedule: fields only, the same steps in every row
+
+
 def _cost_table(rows: list[dict], by: dict, seeds: list[int]) -> list[str]:
     """Wall time of each ablation row per seed as a multiple of row (a), the engine on the same
     segmented input, and of the GT-mask engine row (seed 0 only): the learning schemes' cost
@@ -341,11 +344,15 @@ def _cost_table(rows: list[dict], by: dict, seeds: list[int]) -> list[str]:
             return "—"
         loaded = any((r.get("background_load_cores") or 0) > BUSY_CORES for r in (x, y))
         elsewhere = x.get("machine") != y.get("machine")
-        return f"{x['wall_s'] / y['wall_s']:.2f}{'*' if loaded else ''}{'‡' if elsewhere else ''}"
+        cell = f"{x['wall_s'] / y['wall_s']:.2f}{'*' if loaded else ''}{'‡' if elsewhere else ''}"
+        wx, wy = (r.get("stage_seconds", {}).get(WARMUP) for r in (x, y))
+        return f"{cell} ({x['wall_s'] / y['wall_s'] * wy / wx:.2f})" if wx and wy else cell
 
     lines = ["", "Wall time as a multiple of row (a) (the engine on the same segmented input) and, for seed 0, "
              "of the GT-mask engine row; * where a row ran beside other load, ‡ where the two rows ran on "
-             "different machines.", "",
+             "different machines. In brackets, the same ratio at equal machine speed: each run's wall time "
+             f"divided by its own `{WARMUP}` stage time, the same steps in every row (on a shared VM the speed "
+             "drifts by 10-30 % between rows).", "",
              "| seed | " + " | ".join(f"{_short(m)} / (a)" for m in rest) + f" | {_short(rest[-1])} / engine |",
              "|---" * (len(rest) + 2) + "|"]
     for s in seeds:

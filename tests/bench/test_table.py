@@ -91,6 +91,12 @@ def test_cost_table_gives_each_row_as_a_multiple_of_a_and_flags_unlike_times():
     assert "| seed | (b) / (a) | (c) / (a) | (c) / engine |" in lines
     assert "| 0 | 1.25 | 1.50 | 2.00‡ |" in lines  # the engine row ran on another machine
     assert "| 1 | 1.10* | 1.30 | — |" in lines  # no engine row for seed 1
+    # With each run's warm-up stage time, the ratio at equal machine speed is added: seed 0's
+    # (c) ran its warm-up 1.2x slower than (a), so 1.50 becomes 1.25.
+    for row, warmup in zip(rows[:3], (10.0, 10.0, 12.0), strict=True):
+        row["stage_seconds"] = {"warmup": warmup, "joint": 100.0}
+    lines = render_table(rows).splitlines()
+    assert "| 0 | 1.25 (1.25) | 1.50 (1.25) | 2.00‡ |" in lines
 
 
 def test_seed_tables_absent_with_one_seed():
