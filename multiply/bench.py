@@ -430,7 +430,8 @@ def render_table(rows: list[dict]) -> str:
               "* `benchmarks/perception_fit_variants.py`: the raw-video (keypoint) body fit on a synthetic",
               "  scene with weight variants: MPJPE, root-relative MPJPE, torso distance (docs/perception.md).",
               "* `benchmarks/bench_fields.py` (field throughput against the MLP reference),",
-              "  `benchmarks/profile_step.py` (per-step breakdown), `benchmarks/bench_perception_synth.py`,",
+              "  `benchmarks/profile_step.py` (per-step breakdown), `benchmarks/alternation_step.py` (a",
+              "  reliable against an unreliable alternation step), `benchmarks/bench_perception_synth.py`,",
               "  `benchmarks/long_video.py`, `benchmarks/bench_raster.py`, `benchmarks/load_api.py`.", "",
               "![preview cost against frames, people and resolution](cost_scaling.png)"]
     return "\n".join(lines) + "\n"
