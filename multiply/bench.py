@@ -344,9 +344,10 @@ def _cost_table(rows: list[dict], by: dict, seeds: list[int]) -> list[str]:
             return "—"
         loaded = any((r.get("background_load_cores") or 0) > BUSY_CORES for r in (x, y))
         elsewhere = x.get("machine") != y.get("machine")
-        cell = f"{x['wall_s'] / y['wall_s']:.2f}{'*' if loaded else ''}{'‡' if elsewhere else ''}"
+        times = x["wall_s"] / y["wall_s"]
+        cell = f"{times:.2f}{'*' if loaded else ''}{'‡' if elsewhere else ''}"
         wx, wy = (r.get("stage_seconds", {}).get(WARMUP) for r in (x, y))
-        return f"{cell} ({x['wall_s'] / y['wall_s'] * wy / wx:.2f})" if wx and wy else cell
+        return f"{cell} ({times * wy / wx:.2f})" if wx and wy else cell
 
     lines = ["", "Wall time as a multiple of row (a) (the engine on the same segmented input) and, for seed 0, "
              "of the GT-mask engine row; * where a row ran beside other load, ‡ where the two rows ran on "

@@ -173,9 +173,8 @@ class Trainer:
                 state = self.scene.frame_state(frame)
                 out = self.scene.render(frame, batch.origins, batch.dirs, state, self.generator)
                 terms = self._losses(batch, out, state, weights, fields=step_fields)
-            loss = self._total(terms, weights)
-            if loss.requires_grad:
-                loss.backward()
+            loss = sum(getattr(weights, k) * v for k, v in terms.items() if getattr(weights, k) != 0.0)
+            loss.backward()
         if step_fields:
             self.opt_fields.step()
         if stage.shape:
@@ -189,10 +188,6 @@ class Trainer:
     @property
     def _field_params(self) -> list[Tensor]:
         return [p for group in self.opt_fields.param_groups for p in group["params"]]
-
-    @staticmethod
-    def _total(terms: dict[str, Tensor], weights: LossWeights) -> Tensor:
-        return sum(getattr(weights, k) * v for k, v in terms.items() if getattr(weights, k) != 0.0)
 
     def _losses(self, batch: RayBatch, out, state: FrameState, w: LossWeights, fields: bool = True) -> dict[str, Tensor]:
         """The render step's loss terms. ``fields=False`` (the step will not update the fields)
