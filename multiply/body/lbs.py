@@ -73,3 +73,32 @@ def add_translation(transforms: Tensor, translation: Tensor) -> Tensor:
     out = transforms.clone()
     out[..., :3, 3] = out[..., :3, 3] + translation.unsqueeze(1)
     return out
+
+
+def regressor_moments(regressor: Tensor, weights: Tensor) -> tuple[Tensor, Tensor]:
+    """What a linear keypoint regressor [K, V] needs of a skinned mesh: its support (the
+    vertices it reads, [S]) and ``r_kv w_vj`` over that support [K, S, J].
+
+    Skinning is linear in the joint transforms, so regressed keypoints are
+    ``kp_k = sum_j A_j @ M_kj`` with moments ``M_kj = sum_v r_kv w_vj [x_v; 1]``
+    (:func:`keypoint_moments`): per shape a [K, J, 4] table replaces skinning the support's
+    vertices in every frame (8,241 vertices for Anny's COCO-17 regressor). Exact for a model
+    without pose-dependent blendshapes (Anny); for one with them (SMPL) it leaves them out.
+    """
+    support = (regressor.abs() > 0).any(0).nonzero()[:, 0]
+    return support, regressor[:, support, None] * weights[support][None]
+
+
+def keypoint_moments(rw: Tensor, rest_support: Tensor) -> Tensor:
+    """Moments [P, K, J, 3] of the rest vertices of the support [P, S, 3] (the ``x_v`` part;
+    the ``1`` part is ``rw.sum(1)``, shape-independent)."""
+    return torch.einsum("ksj,psc->pkjc", rw.to(rest_support), rest_support)
+
+
+def keypoints_from_transforms(moments: Tensor, rw_sum: Tensor, transforms: Tensor) -> Tensor:
+    """Regressed keypoints [..., K, 3] from moments [..., K, J, 3], ``rw.sum(1)`` [K, J] and
+    skinning transforms [..., J, 4, 4] (translation included): the same points as skinning the
+    support and applying the regressor, without the per-vertex work."""
+    R, t = transforms[..., :3, :3], transforms[..., :3, 3]
+    return torch.einsum("...jrc,...kjc->...kr", R, moments) + torch.einsum("...jr,kj->...kr", t, rw_sum.to(t))
+

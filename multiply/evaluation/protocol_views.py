@@ -1,7 +1,8 @@
 """Image-space metrics of the evaluation protocol: the novel view and the segmentation.
 
 The reconstruction drawn into the held-out novel camera and compared with its gt image in a
-crop around both people (PSNR, SSIM, LPIPS), and the run's instance masks (and its rasterised
+crop around both people (PSNR, SSIM, LPIPS; also on the whole frame, ``full_frame``, the
+way published figures on black backgrounds are usually taken), and the run's instance masks (and its rasterised
 mesh masks) scored against the gt masks. Split out of :mod:`multiply.evaluation.protocol`.
 """
 
@@ -68,7 +69,8 @@ def _crop_box(fg: np.ndarray) -> tuple[slice, slice] | None:
 
 
 def _novel_view(pred: SceneRecord, gt: SceneRecord, frames: list[int], notes: dict) -> dict:
-    out = {k: None for k in IMAGE_METRICS}
+    out: dict = {k: None for k in IMAGE_METRICS}
+    out["full_frame"] = {k: None for k in IMAGE_METRICS}
     novel = gt.novel_dir
     if novel is None or not (novel / "cameras.json").is_file():
         for k in IMAGE_METRICS:
@@ -81,6 +83,7 @@ def _novel_view(pred: SceneRecord, gt: SceneRecord, frames: list[int], notes: di
         model = None
         notes["lpips"] = f"LPIPS weights are missing: run `{FETCH_COMMAND}`"
     vals: dict[str, list] = {k: [] for k in IMAGE_METRICS}
+    whole: dict[str, list] = {k: [] for k in IMAGE_METRICS}  # the same on the whole frame
     skipped, uncoloured = [], False
     for f in frames:
         gt_img = read_image(novel / "images" / f"{f:04d}.png")
@@ -107,17 +110,19 @@ def _novel_view(pred: SceneRecord, gt: SceneRecord, frames: list[int], notes: di
         if box is None:
             skipped.append(f)
             continue
-        a = np.where(p_fg[..., None], p_img, 0.0)[box]
-        b = np.where(gt_fg[..., None], gt_img, 0.0)[box]
-        vals["psnr"].append(min(psnr(a, b), PSNR_CAP_DB))
-        if min(a.shape[:2]) >= 11:
-            vals["ssim"].append(ssim(a, b))
-        if model is not None and min(a.shape[:2]) >= 32:
-            vals["lpips"].append(model.distance(a, b))
+        a_full = np.where(p_fg[..., None], p_img, 0.0)
+        b_full = np.where(gt_fg[..., None], gt_img, 0.0)
+        for into, a, b in ((vals, a_full[box], b_full[box]), (whole, a_full, b_full)):
+            into["psnr"].append(min(psnr(a, b), PSNR_CAP_DB))
+            if min(a.shape[:2]) >= 11:
+                into["ssim"].append(ssim(a, b))
+            if model is not None and min(a.shape[:2]) >= 32:
+                into["lpips"].append(model.distance(a, b))
     for k in IMAGE_METRICS:
         out[k] = _mean(vals[k])
         if out[k] is None and k not in notes:
             notes[k] = "no novel-view frame could be compared (images, masks or crop too small)"
+    out["full_frame"] = {k: _mean(whole[k]) for k in IMAGE_METRICS}
     if skipped and any(out[k] is not None for k in IMAGE_METRICS):
         notes["novel_view_frames_skipped"] = f"frames {skipped} had no novel image, mask or person"
     if uncoloured:

@@ -14,7 +14,7 @@ import torch
 from torch import Tensor
 
 from multiply.body.base import COCO17
-from multiply.body.lbs import tree_levels
+from multiply.body.lbs import keypoint_moments, regressor_moments, tree_levels
 from multiply.body.rotations import axis_angle_to_matrix
 
 LEFT_ANKLE, RIGHT_ANKLE = COCO17.index("left_ankle"), COCO17.index("right_ankle")
@@ -31,10 +31,7 @@ class KeypointModel:
 
     def __init__(self, body) -> None:
         self.body = body
-        reg = body.keypoint_regressor.float()  # [17, V]
-        self.support = (reg.abs() > 0).any(0).nonzero()[:, 0]
-        weights = body.skinning_weights.float()[self.support]  # [S, J]
-        self.rw = reg[:, self.support, None] * weights[None]  # [17, S, J]
+        self.support, self.rw = regressor_moments(body.keypoint_regressor.float(), body.skinning_weights.float())  # [S], [17, S, J]
         self.rw_sum = self.rw.sum(1)  # [17, J]
         self.parents = [int(p) for p in body.parents.tolist()]
         self.levels = tree_levels(self.parents)
@@ -42,8 +39,7 @@ class KeypointModel:
     def shape_terms(self, shape: Tensor) -> tuple[Tensor, Tensor]:
         """Per-shape keypoint moments ``M`` [P, 17, J, 3] and rest joints [P, J, 3]."""
         verts, joints = self.body.rest(shape)
-        M = torch.einsum("ksj,psc->pkjc", self.rw.to(verts), verts[:, self.support])
-        return M, joints
+        return keypoint_moments(self.rw, verts[:, self.support]), joints
 
     def keypoints(self, M: Tensor, joints: Tensor, rot: Tensor, translation: Tensor) -> Tensor:
         """Keypoints [..., P, 17, 3] from ``M`` [P, 17, J, 3], ``joints`` [P, J, 3], rotations

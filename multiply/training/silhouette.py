@@ -36,7 +36,15 @@ from scipy.spatial import cKDTree
 from torch import Tensor
 
 from multiply.body.base import COCO17, BodyModel
-from multiply.body.lbs import add_translation, forward_kinematics, skin, tree_levels
+from multiply.body.lbs import (
+    add_translation,
+    forward_kinematics,
+    keypoint_moments,
+    keypoints_from_transforms,
+    regressor_moments,
+    skin,
+    tree_levels,
+)
 from multiply.losses.interperson import penetration_depth
 from multiply.losses.terms import (
     keypoints_2d,
@@ -135,7 +143,8 @@ def _nearest_projected(pixels: Tensor, points: Tensor) -> Tensor:
         with torch.no_grad():
             return torch.cdist(pixels, points).argmin(-1)
     px, pt = pixels.detach().double().numpy(), points.detach().double().numpy()
-    idx = np.stack([cKDTree(pt[b]).query(px[b], k=1)[1] for b in range(len(px))])
+    # Unbalanced, uncompacted trees: a quarter faster to build at this size, the same answers.
+    idx = np.stack([cKDTree(pt[b], balanced_tree=False, compact_nodes=False).query(px[b], k=1)[1] for b in range(len(px))])
     return torch.from_numpy(idx).long()
 
 
@@ -168,11 +177,9 @@ def fit_to_masks(
     vidx = torch.randperm(V, generator=gen)[: min(cfg.vertices, V)].to(dev)
     n_sil = len(vidx)
     use_kp = keypoints is not None and cfg.w_keypoints > 0 and hasattr(body, "keypoint_regressor")
-    if use_kp:  # also skin the vertices the keypoint regressor reads
-        reg = body.keypoint_regressor.float()
-        kp_idx = (reg.abs() > 0).any(0).nonzero()[:, 0]
-        reg = reg[:, kp_idx]
-        vidx = torch.cat([vidx, kp_idx])
+    if use_kp:  # keypoints through per-shape moments, not by skinning the regressor's 8k vertices
+        kp_support, kp_rw = regressor_moments(body.keypoint_regressor.float(), body.skinning_weights.float())
+        kp_rw_sum = kp_rw.sum(1)
         kp_target = keypoints.float().to(dev)
     joint_w = None
     if keypoints is not None and cfg.temporal_observed != 1.0 and hasattr(body, "joint_names"):
@@ -204,7 +211,7 @@ def fit_to_masks(
         A = add_translation(A, transl.reshape(Fn * P, 3))
         sub = rest_v[:, vidx][None].expand(Fn, -1, -1, -1).reshape(Fn * P, len(vidx), 3)
         skinned = skin(sub, weights_sub, A)  # [F*P, n, 3]
-        verts = skinned[:, :n_sil].reshape(Fn, P * n_sil, 3)
+        verts = skinned.reshape(Fn, P * n_sil, 3)
         uv, _ = cams.project(verts)  # [F, P*Vs, 2] pixels
         grid = torch.stack([uv[..., 0] / W * 2 - 1, uv[..., 1] / H * 2 - 1], -1)[:, None]
         d_in = F.grid_sample(dist_t, grid, mode="bilinear", padding_mode="border", align_corners=False)
@@ -235,12 +242,12 @@ def fit_to_masks(
             + cfg.w_translation_prior * translation_prior(transl, transl0)
         )
         if use_pen:
-            normals = torch.stack([vertex_normals(rest_v[p], faces)[vidx[:n_sil]] for p in range(P)])
+            normals = torch.stack([vertex_normals(rest_v[p], faces)[vidx] for p in range(P)])
             A_rot = A.clone()
             A_rot[..., :3, 3] = 0.0
             sub_n = normals[None].expand(Fn, -1, -1, -1).reshape(Fn * P, n_sil, 3)
-            posed_n = F.normalize(skin(sub_n, weights_sub[:n_sil], A_rot), dim=-1).reshape(Fn, P, n_sil, 3)
-            posed_v = skinned[:, :n_sil].reshape(Fn, P, n_sil, 3)
+            posed_n = F.normalize(skin(sub_n, weights_sub, A_rot), dim=-1).reshape(Fn, P, n_sil, 3)
+            posed_v = skinned.reshape(Fn, P, n_sil, 3)
             n_test = min(cfg.penetration_points, n_sil)
             pen = posed_v.new_zeros(())
             for p in range(P):
@@ -253,8 +260,9 @@ def fit_to_masks(
                         pen = pen + (depth / cfg.penetration_scale).pow(2).mean()
             loss = loss + cfg.w_interpenetration * pen
         if use_kp:
-            kp3 = torch.einsum("kv,bvc->bkc", reg, skinned[:, n_sil:]).reshape(Fn, P * reg.shape[0], 3)
-            kuv = cams.project(kp3)[0].reshape(Fn, P, -1, 2)
+            moments = keypoint_moments(kp_rw, rest_v[:, kp_support])  # [P, 17, J, 3]
+            kp3 = keypoints_from_transforms(moments, kp_rw_sum, A.reshape(Fn, P, J, 4, 4))  # [F, P, 17, 3]
+            kuv = cams.project(kp3.reshape(Fn, -1, 3))[0].reshape(Fn, P, -1, 2)
             loss = loss + cfg.w_keypoints * keypoints_2d(kuv, kp_target, cfg.rho_keypoints * side)
         opt.zero_grad(set_to_none=True)
         loss.backward()

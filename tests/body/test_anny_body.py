@@ -153,3 +153,22 @@ def test_keypoints_plausible(body, canonical):
     assert k["nose"][1] < 0.5 * (k["left_ear"][1] + k["right_ear"][1])  # the face looks to -Y
     height = z["nose"] - min(z["left_ankle"], z["right_ankle"])
     assert 1.2 < height < 1.8
+
+
+def test_keypoint_moments_give_the_regressed_keypoints_of_the_skinned_mesh(body):
+    """``keypoints_from_transforms`` (per-shape moments, no per-vertex skinning: what the
+    body fit uses) must give the very keypoints of ``forward``, which skins all vertices and
+    applies the regressor, for any shape, pose and translation."""
+    from multiply.body.lbs import keypoint_moments, keypoints_from_transforms, regressor_moments
+
+    gen = torch.Generator().manual_seed(3)
+    B = 4
+    shape = torch.rand(B, len(PHENOTYPES), generator=gen)
+    pose = 0.4 * torch.randn(B, body.num_joints, 3, generator=gen)
+    translation = torch.randn(B, 3, generator=gen)
+    out = body(shape, pose, translation)
+    support, rw = regressor_moments(body.keypoint_regressor, body.skinning_weights)
+    verts, _ = body.rest(shape)
+    kp = keypoints_from_transforms(keypoint_moments(rw, verts[:, support]), rw.sum(1), out.transforms)
+    assert kp.shape == out.keypoints.shape == (B, 17, 3)
+    assert torch.allclose(kp, out.keypoints, atol=1e-5)

@@ -210,6 +210,7 @@ def test_ground_truth_against_itself_is_perfect(scene: Path) -> None:
         assert r[k] == 1.0
     assert r["psnr"] == protocol.PSNR_CAP_DB and r["ssim"] == pytest.approx(1.0)
     assert r["lpips"] == 0.0 or "multiply assets fetch" in r["notes"]["lpips"]
+    assert r["full_frame"]["psnr"] == protocol.PSNR_CAP_DB and r["full_frame"]["ssim"] == pytest.approx(1.0)
     # The clothed hands touch: contact pairs exist, and a perfect body reproduces their gt
     # distance: at most the threshold plus the clothes on both sides.
     assert r["cd_mm"] is not None and r["cd_mm"] == pytest.approx(r["cd_gt_mm"])
@@ -255,6 +256,12 @@ def test_meshes_pushed_out_2cm(scene: Path, tmp_path: Path) -> None:
     assert r["v_iou"] < 0.9
     assert r["mpjpe_mm"] == 0.0 and r["mve_mm"] == 0.0  # joints and body params untouched
     assert r["seg_iou"] == 1.0  # masks copied
+    # The whole-frame figures: the same squared error spread over the frame instead of the
+    # crop (both are black outside it), so PSNR gains exactly 10 log10(frame / crop area).
+    ff = r["full_frame"]
+    h, w = protocol_views.read_image(scene / "novel" / "images" / "0000.png").shape[:2]
+    assert r["psnr"] < ff["psnr"] <= r["psnr"] + 10 * np.log10(h * w / protocol_views.MIN_CROP**2) + 1e-6
+    assert ff["ssim"] > r["ssim"]
 
 
 def test_translation_is_removed_by_centroid_alignment(scene: Path, tmp_path: Path) -> None:
@@ -347,6 +354,7 @@ def test_missing_novel_view_is_a_note(scene: Path, tmp_path: Path) -> None:
     r = evaluate(tmp_path / "gt", tmp_path / "gt", max_frames=1)
     for k in ("psnr", "ssim", "lpips"):
         assert r[k] is None and "novel" in r["notes"][k]
+        assert r["full_frame"][k] is None
     assert r["chamfer_cm"] == 0.0
 
 
