@@ -38,7 +38,11 @@ from multiply.evaluation.protocol import evaluate
 from multiply.export.writer import Z_UP_TO_Y_UP, write_png
 from multiply.rendering.raster import rasterize
 
-COLUMNS = ("v_iou", "chamfer_cm", "p2s_cm", "nc", "psnr", "seg_iou")  # not MPJPE: poses.npz stays the run's
+COLUMNS = ("v_iou", "chamfer_cm", "p2s_cm", "nc", "psnr", "ssim", "lpips", "seg_iou")  # not MPJPE: poses.npz stays the run's
+# The novel view on the whole frame (``full_frame``): with the true poses, the protocol of the
+# paper's novel-view table ("we use the ground truth human poses and camera parameters to
+# render the novel view"), whose figures (SSIM 0.915) are whole-frame ones.
+FULL_FRAME = ("psnr", "ssim", "lpips")
 
 
 def repose(recon: Path, gt_dir: Path, out: Path, truth: bool, forward_k: int = 7) -> None:
@@ -89,14 +93,16 @@ def main() -> None:
     args = ap.parse_args()
     work = args.out or Path(tempfile.mkdtemp(prefix="repose_"))
     gt_dir = args.scene / "gt"
-    print(f"{'row':<12}" + "".join(f"{c:>11}" for c in COLUMNS) + "   per-person v_iou")
+    heads = [*COLUMNS, *(f"frame_{c}" for c in FULL_FRAME)]
+    print(f"{'row':<12}" + "".join(f"{c:>12}" for c in heads) + "   per-person v_iou")
     rows = {"as written": args.recon}
     for name, truth in (("own poses", False), ("true poses", True)):
         rows[name] = work / name.replace(" ", "_")
         repose(args.recon, gt_dir, rows[name], truth)
     for name, path in rows.items():
         m = evaluate(path, gt_dir)
-        cells = "".join(f"{m[c]:>11.3f}" if m.get(c) is not None else f"{'-':>11}" for c in COLUMNS)
+        values = [m.get(c) for c in COLUMNS] + [m["full_frame"].get(c) for c in FULL_FRAME]
+        cells = "".join(f"{v:>12.3f}" if v is not None else f"{'-':>12}" for v in values)
         per = " ".join(f"{p['v_iou']:.3f}" for p in m["per_person"] if p.get("v_iou") is not None)
         print(f"{name:<12}{cells}   {per}")
     if args.out is None:

@@ -221,7 +221,7 @@ def run_case(case: Case, work: Path) -> list[dict]:
 def _row(case: Case, method: str, metrics: dict, extra: dict) -> dict:
     return {"scene": case.scene, "method": method, "run_seed": case.run_seed, "case": asdict(case),
             "metrics": {k: metrics.get(k) for k in METRICS},
-            "aligned": metrics.get("aligned"), "depth_aligned": metrics.get("depth_aligned"), "per_person": metrics.get("per_person"), "notes": metrics.get("notes"), **extra}
+            "aligned": metrics.get("aligned"), "depth_aligned": metrics.get("depth_aligned"), "full_frame": metrics.get("full_frame"), "per_person": metrics.get("per_person"), "notes": metrics.get("notes"), **extra}
 
 
 def _key(row: dict) -> tuple:
@@ -262,6 +262,7 @@ def _fmt(value) -> str:
 
 
 ALIGNED = ("v_iou", "mpjpe_mm")  # centroid- and depth-aligned (docs/evaluation.md): the raw-video rows' depth error apart
+FULL_FRAME = ("psnr", "ssim")  # the novel view on the whole frame, as published figures are taken (docs/evaluation.md)
 SEED_METRICS = ("v_iou", "chamfer_cm", "p2s_cm", "nc", "psnr", "mpjpe_mm", "interpenetration_l", "seg_iou", "mesh_seg_iou")
 LOWER_IS_BETTER = {"chamfer_cm", "p2s_cm", "mpjpe_mm", "interpenetration_l"}
 
@@ -388,15 +389,20 @@ def render_table(rows: list[dict]) -> str:
         "(`background_load_cores` in the results): its quality figures stand, its time is not its own.",
         "Each row also records its machine (`machine`) and the sha256 of the scene video it ran on",
         "(`video_sha256`; scenes are generated on each machine): the raw-video rows' perception moved by",
-        "0.02-0.04 V-IoU between two machines running the same code.", "",
+        "0.02-0.04 V-IoU between two machines running the same code.",
+        "`psnr` / `ssim` / `lpips` are the novel view in a crop around the people; the `whole frame` columns",
+        "are the same rendering scored on the whole frame (black outside the people in both), the way",
+        "published novel-view figures are taken (— where a row predates them).", "",
         "| scene | method | " + " | ".join(METRICS) + " | " + " | ".join(f"{k} aligned" for k in ALIGNED)
-        + " | " + " | ".join(f"{k} depth-aligned" for k in ALIGNED) + " | wall s | peak RSS MB |",
-        "|---" * (len(METRICS) + 2 * len(ALIGNED) + 4) + "|",
+        + " | " + " | ".join(f"{k} depth-aligned" for k in ALIGNED) + " | " + " | ".join(f"{k} whole frame" for k in FULL_FRAME)
+        + " | wall s | peak RSS MB |",
+        "|---" * (len(METRICS) + 2 * len(ALIGNED) + len(FULL_FRAME) + 4) + "|",
     ]
     all_rows, rows = rows, [r for r in rows if r.get("run_seed", 0) == 0]
     for r in rows:
         cells = ([_fmt(r["metrics"].get(k)) for k in METRICS] + [_fmt((r.get("aligned") or {}).get(k)) for k in ALIGNED]
-                 + [_fmt((r.get("depth_aligned") or {}).get(k)) for k in ALIGNED])
+                 + [_fmt((r.get("depth_aligned") or {}).get(k)) for k in ALIGNED]
+                 + [_fmt((r.get("full_frame") or {}).get(k)) for k in FULL_FRAME])
         method = _label(r)
         lines.append(f"| {r['scene']} | {method} | " + " | ".join(cells) + f" | {_fmt(r.get('wall_s'))} | {_fmt(r.get('peak_rss_mb'))} |")
     lines += ["", "## Time per stage (seconds)", "", "| scene | method | stages |", "|---|---|---|"]

@@ -21,6 +21,7 @@ def _row(method: str, v_iou: float, note: str | None = None) -> dict:
     row["aligned"] = {"v_iou": v_iou + 0.1, "mpjpe_mm": 42.0}
     if method != "initial bodies":  # rows written before the depth-aligned block have none
         row["depth_aligned"] = {"v_iou": v_iou + 0.2, "mpjpe_mm": 31.0}
+        row["full_frame"] = {"psnr": 23.5, "ssim": 0.875, "lpips": 0.09}
     if note:
         row["note"] = note
     return row
@@ -34,10 +35,11 @@ def test_table_has_every_row_metric_and_note():
     assert any(line.startswith("| 2p_hug | initial bodies | 0.432 |") for line in lines)
     assert any(line.startswith("| 2p_hug | (a) engine (older engine) | 0.725 |") for line in lines)
     assert "optimise 10, joint 9" in table
-    assert "v_iou aligned | mpjpe_mm aligned | v_iou depth-aligned | mpjpe_mm depth-aligned | wall s" in header
-    # aligned cells, depth-aligned cells (— for a row without them), then time
-    assert any(line.endswith("| 0.532 | 42.0 | — | — | 12.5 | 900.0 |") for line in lines)
-    assert any(line.endswith("| 0.825 | 42.0 | 0.925 | 31.0 | 12.5 | 900.0 |") for line in lines)
+    assert ("v_iou aligned | mpjpe_mm aligned | v_iou depth-aligned | mpjpe_mm depth-aligned"
+            " | psnr whole frame | ssim whole frame | wall s") in header
+    # aligned cells, depth-aligned and whole-frame cells (— for a row without them), then time
+    assert any(line.endswith("| 0.532 | 42.0 | — | — | — | — | 12.5 | 900.0 |") for line in lines)
+    assert any(line.endswith("| 0.825 | 42.0 | 0.925 | 31.0 | 23.5 | 0.875 | 12.5 | 900.0 |") for line in lines)
 
 
 def test_seed_tables_give_mean_sd_and_paired_changes():
