@@ -101,4 +101,3 @@ def keypoints_from_transforms(moments: Tensor, rw_sum: Tensor, transforms: Tenso
     support and applying the regressor, without the per-vertex work."""
     R, t = transforms[..., :3, :3], transforms[..., :3, 3]
     return torch.einsum("...jrc,...kjc->...kr", R, moments) + torch.einsum("...jr,kj->...kr", t, rw_sum.to(t))
-
