@@ -21,7 +21,9 @@ import numpy as np
 import torch
 
 from multiply.body import load_body_model
+from multiply.evaluation.pose import mpjpe_mm
 from multiply.init_from import load_init
+from multiply.training.bodies import BodyParams
 from multiply.training.silhouette import SilhouetteFitConfig, fit_to_masks
 
 SETTINGS = {"masks + keypoints": SilhouetteFitConfig(), "keypoints only": SilhouetteFitConfig(w_inside=0.0, w_cover=0.0)}
@@ -37,8 +39,8 @@ def main() -> None:
     for scene in args.scenes:
         gt = scene / "gt"
         body = load_body_model(json.loads((gt / "scene.json").read_text())["body_model"])
-        truth = np.load(gt / "body_params.npz")
-        F, P = truth["pose"].shape[:2]
+        truth = np.load(gt / "keypoints.npz")["joints3d"]  # [F, P, J, 3], what `multiply evaluate` scores against
+        F, P = truth.shape[:2]
         cams = json.loads((gt / "cameras.json").read_text())
         for seed in args.seeds:
             start = load_init(gt, list(range(F)), (cams["width"], cams["height"]), 1.0, seed)
@@ -46,13 +48,10 @@ def main() -> None:
                 t0 = time.perf_counter()
                 fit = fit_to_masks(body, start.init, start.masks, start.cameras, cfg, keypoints=start.keypoints)
                 seconds = time.perf_counter() - t0
-                errors = []
-                for p in range(P):
-                    a = body(fit.init.shape[p:p + 1].expand(F, -1), fit.init.pose[:, p], fit.init.translation[:, p]).joints
-                    b = body(torch.tensor(truth["shape"][p:p + 1]).float().expand(F, -1), torch.tensor(truth["pose"][:, p]).float(),
-                             torch.tensor(truth["translation"][:, p]).float()).joints
-                    errors.append(float((a - b).norm(dim=-1).mean()) * 1000)
-                print(f"{scene.name} seed {seed} {name:<18} {seconds:6.1f} s  MPJPE {np.mean(errors):6.2f} mm  final loss {fit.losses[-1]:.5f}")
+                with torch.no_grad():
+                    fitted = BodyParams(body, fit.init).posed_all().joints.reshape(F, P, -1, 3).numpy()
+                error = mpjpe_mm(fitted, truth)
+                print(f"{scene.name} seed {seed} {name:<18} {seconds:6.1f} s  MPJPE {error:6.2f} mm  final loss {fit.losses[-1]:.5f}")
 
 
 if __name__ == "__main__":

@@ -169,4 +169,3 @@ def test_joint_keypoints_follow_the_driven_joints():
     assert table["left_wrist"] == [] and table["right_ankle"] == []  # COCO has no hand or toe
     assert joint_keypoints(["unknown"]) == [[]]
     assert all(0 <= k < 17 for kps in table.values() for k in kps)
-
